@@ -1,0 +1,433 @@
+//! The safety filter: the quadratic program (39)/(43)
+//!
+//! `u* = argmin_{u ∈ U} |u − u_n|²  s.t.  g_k·u ≥ c_k  for every robust row (42)`
+//!
+//! with U the box |u_j| ≤ u_max_j, solved with clarabel.
+//!
+//! 1. Fast path: û = clamp(u_n, U). If û satisfies every row (tolerance 0) it
+//!    is the exact optimum (it is the projection of u_n onto U, and it is
+//!    feasible for the smaller set): status [`QpStatus::Skipped`], no solve.
+//! 2. Hard QP with clarabel: P = 2I, q = −2u_n; each row as `−g·u + s = −c`,
+//!    the box as `±u_j + s = u_max_j`, s in the nonnegative cone. Accepted when
+//!    clarabel reports Solved/AlmostSolved, the result is finite and no row is
+//!    violated by more than 1e-6 relative ([`Row::scale`]): [`QpStatus::Solved`].
+//! 3. Otherwise (typically rows contradicting the box, or two barriers
+//!    contradicting each other) the slack-relaxed QP over (u, σ):
+//!    `min |u − u_n|² + w σ²  s.t.  g_k·u + σ ≥ c_k,  σ ≥ 0,  u ∈ U` (box hard,
+//!    w = `safety.slack_weight`): [`QpStatus::Relaxed`].
+//! 4. If that fails too: clamp(u_n, U), [`QpStatus::Failed`].
+//!
+//! The output is always finite and inside U. Rows with non-finite data are
+//! ignored (they cannot be enforced); the caller sanitises its inputs.
+
+use crate::ecbf::Row;
+use crate::{QpReport, QpStatus, V3};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
+    SupportedConeT::NonnegativeConeT,
+};
+use std::time::Instant;
+
+/// Relative tolerance for "row satisfied" after a solve and for "row active".
+pub const ROW_TOL: f64 = 1e-6;
+
+/// Result of one filter evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterResult {
+    pub u: V3,
+    pub report: QpReport,
+}
+
+/// Clamp to the box, mapping NaN to 0 (so the result is always finite).
+pub fn clamp_box(u: &V3, u_max: &V3) -> V3 {
+    V3::from_fn(|j, _| {
+        let x = u[j];
+        let m = u_max[j].abs();
+        if x.is_nan() {
+            0.0
+        } else {
+            x.clamp(-m, m)
+        }
+    })
+}
+
+/// Reusable safety-filter QP (settings and work buffers).
+#[derive(Debug, Clone)]
+pub struct SafetyFilter {
+    u_max: V3,
+    slack_weight: f64,
+    settings: DefaultSettings<f64>,
+    rows: Vec<Row>,
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    nzval: Vec<f64>,
+    b: Vec<f64>,
+}
+
+/// clarabel settings: quiet, tight tolerances, bounded iterations.
+fn settings() -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(100)
+        .tol_gap_abs(1e-10)
+        .tol_gap_rel(1e-10)
+        .tol_feas(1e-10)
+        .tol_ktratio(1e-8)
+        .presolve_enable(false)
+        .build()
+        .unwrap_or_default()
+}
+
+impl SafetyFilter {
+    /// Filter for the input box |u_j| ≤ u_max_j and slack weight w.
+    pub fn new(u_max: V3, slack_weight: f64) -> Self {
+        Self {
+            u_max: u_max.abs(),
+            slack_weight: if slack_weight.is_finite() && slack_weight > 0.0 {
+                slack_weight
+            } else {
+                1e4
+            },
+            settings: settings(),
+            rows: Vec::with_capacity(16),
+            colptr: Vec::with_capacity(8),
+            rowval: Vec::with_capacity(64),
+            nzval: Vec::with_capacity(64),
+            b: Vec::with_capacity(32),
+        }
+    }
+
+    pub fn u_max(&self) -> V3 {
+        self.u_max
+    }
+
+    /// The filter (see the module documentation).
+    pub fn filter(&mut self, u_n: &V3, rows: &[Row]) -> FilterResult {
+        self.rows.clear();
+        self.rows.extend(
+            rows.iter()
+                .filter(|r| r.c.is_finite() && r.g.iter().all(|x| x.is_finite())),
+        );
+        let n_rows = rows.len() as u32;
+        let clamped = clamp_box(u_n, &self.u_max);
+        if self.rows.iter().all(|r| r.margin(&clamped) >= 0.0) {
+            return FilterResult {
+                u: clamped,
+                report: QpReport {
+                    status: QpStatus::Skipped,
+                    solve_us: 0.0,
+                    active_rows: self.count_active(&clamped),
+                    rows: n_rows,
+                },
+            };
+        }
+        let un = if u_n.iter().all(|x| x.is_finite()) {
+            *u_n
+        } else {
+            clamped
+        };
+
+        let t0 = Instant::now();
+        let hard = self.solve(&un, false);
+        let (u, status) = match hard {
+            Some(u) if self.max_violation(&u) <= ROW_TOL => (u, QpStatus::Solved),
+            _ => match self.solve(&un, true) {
+                Some(u) => (u, QpStatus::Relaxed),
+                None => (clamped, QpStatus::Failed),
+            },
+        };
+        let solve_us = t0.elapsed().as_secs_f64() * 1e6;
+        FilterResult {
+            u,
+            report: QpReport {
+                status,
+                solve_us,
+                active_rows: self.count_active(&u),
+                rows: n_rows,
+            },
+        }
+    }
+
+    fn count_active(&self, u: &V3) -> u32 {
+        self.rows
+            .iter()
+            .filter(|r| r.margin(u) < ROW_TOL * r.scale(u))
+            .count() as u32
+    }
+
+    /// Largest relative row violation `(c − g·u)/scale` (≤ 0 when feasible).
+    fn max_violation(&self, u: &V3) -> f64 {
+        self.rows
+            .iter()
+            .map(|r| -r.margin(u) / r.scale(u))
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// One clarabel solve; `relaxed` adds the slack σ. Returns the (box-clamped)
+    /// u when clarabel reports Solved/AlmostSolved with a finite result.
+    fn solve(&mut self, u_n: &V3, relaxed: bool) -> Option<V3> {
+        let nr = self.rows.len();
+        let n = if relaxed { 4 } else { 3 };
+        // Constraint rows: [robust rows (nr)] [box: +u_j, −u_j for j=0..3] [σ ≥ 0]
+        let m = nr + 6 + usize::from(relaxed);
+        self.colptr.clear();
+        self.rowval.clear();
+        self.nzval.clear();
+        self.b.clear();
+        self.colptr.push(0);
+        for j in 0..3 {
+            for (k, r) in self.rows.iter().enumerate() {
+                self.rowval.push(k);
+                self.nzval.push(-r.g[j]);
+            }
+            self.rowval.push(nr + 2 * j);
+            self.nzval.push(1.0);
+            self.rowval.push(nr + 2 * j + 1);
+            self.nzval.push(-1.0);
+            self.colptr.push(self.rowval.len());
+        }
+        if relaxed {
+            for k in 0..nr {
+                self.rowval.push(k);
+                self.nzval.push(-1.0);
+            }
+            self.rowval.push(nr + 6);
+            self.nzval.push(-1.0);
+            self.colptr.push(self.rowval.len());
+        }
+        for r in &self.rows {
+            self.b.push(-r.c);
+        }
+        for j in 0..3 {
+            self.b.push(self.u_max[j]);
+            self.b.push(self.u_max[j]);
+        }
+        if relaxed {
+            self.b.push(0.0);
+        }
+        let a = CscMatrix::new(
+            m,
+            n,
+            self.colptr.clone(),
+            self.rowval.clone(),
+            self.nzval.clone(),
+        );
+        let (p, q) = if relaxed {
+            (
+                CscMatrix::new(
+                    4,
+                    4,
+                    vec![0, 1, 2, 3, 4],
+                    vec![0, 1, 2, 3],
+                    vec![2.0, 2.0, 2.0, 2.0 * self.slack_weight],
+                ),
+                vec![-2.0 * u_n.x, -2.0 * u_n.y, -2.0 * u_n.z, 0.0],
+            )
+        } else {
+            (
+                CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![2.0, 2.0, 2.0]),
+                vec![-2.0 * u_n.x, -2.0 * u_n.y, -2.0 * u_n.z],
+            )
+        };
+        let cones = [NonnegativeConeT(m)];
+        let mut solver =
+            DefaultSolver::new(&p, &q, &a, &self.b, &cones, self.settings.clone()).ok()?;
+        solver.solve();
+        let sol = &solver.solution;
+        if !matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+            return None;
+        }
+        let u = V3::new(
+            *sol.x.first()?,
+            *sol.x.get(1)?,
+            *sol.x.get(2)?,
+        );
+        if u.iter().all(|x| x.is_finite()) {
+            Some(clamp_box(&u, &self.u_max))
+        } else {
+            None
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testsupport::Lcg;
+
+    fn filter() -> SafetyFilter {
+        SafetyFilter::new(V3::repeat(15.0), 1e4)
+    }
+
+    #[test]
+    fn skipped_when_nominal_is_feasible() {
+        let mut f = filter();
+        let un = V3::new(1.0, -2.0, 3.0);
+        let rows = [Row {
+            g: V3::new(1.0, 0.0, 0.0),
+            c: 0.0,
+        }];
+        let r = f.filter(&un, &rows);
+        assert_eq!(r.report.status, QpStatus::Skipped);
+        assert_eq!(r.u, un);
+        assert_eq!(r.report.solve_us, 0.0);
+        assert_eq!(r.report.active_rows, 0);
+        assert_eq!(r.report.rows, 1);
+        // Outside the box: clamped, still skipped.
+        let r = f.filter(&V3::new(20.0, 0.0, 0.0), &rows);
+        assert_eq!(r.u, V3::new(15.0, 0.0, 0.0));
+        assert_eq!(r.report.status, QpStatus::Skipped);
+    }
+
+    #[test]
+    fn single_row_is_a_projection() {
+        let mut f = filter();
+        let un = V3::new(-3.0, 1.0, 0.0);
+        let g = V3::new(1.0, 1.0, 0.0);
+        let rows = [Row { g, c: 2.0 }];
+        let r = f.filter(&un, &rows);
+        assert_eq!(r.report.status, QpStatus::Solved);
+        // Projection onto the halfspace g·u ≥ 2: u = un + (2 − g·un)/|g|² g
+        let expect = un + (2.0 - g.dot(&un)) / g.norm_squared() * g;
+        assert!((r.u - expect).norm() < 1e-6, "{:?} vs {expect:?}", r.u);
+        assert_eq!(r.report.active_rows, 1);
+        assert!(r.report.solve_us > 0.0);
+    }
+
+    #[test]
+    fn infeasible_against_the_box_goes_relaxed() {
+        let mut f = filter();
+        let un = V3::zeros();
+        // u_x ≥ 20 contradicts |u_x| ≤ 15.
+        let rows = [Row {
+            g: V3::new(1.0, 0.0, 0.0),
+            c: 20.0,
+        }];
+        let r = f.filter(&un, &rows);
+        assert_eq!(r.report.status, QpStatus::Relaxed);
+        assert!(r.u.iter().all(|x| x.is_finite()));
+        assert!((r.u.x - 15.0).abs() < 1e-5, "{:?}", r.u);
+        assert!(r.u.y.abs() < 1e-6 && r.u.z.abs() < 1e-6);
+        // Contradicting rows.
+        let rows = [
+            Row {
+                g: V3::new(1.0, 0.0, 0.0),
+                c: 1.0,
+            },
+            Row {
+                g: V3::new(-1.0, 0.0, 0.0),
+                c: 1.0,
+            },
+        ];
+        let r = f.filter(&V3::new(0.0, 2.0, 0.0), &rows);
+        assert_eq!(r.report.status, QpStatus::Relaxed);
+        assert!(r.u.x.abs() < 1e-5 && (r.u.y - 2.0).abs() < 1e-5, "{:?}", r.u);
+    }
+
+    #[test]
+    fn never_nan() {
+        let mut f = filter();
+        let rows = [Row {
+            g: V3::new(1.0, 0.0, 0.0),
+            c: 1.0,
+        }];
+        let r = f.filter(&V3::new(f64::NAN, 1.0, f64::INFINITY), &rows);
+        assert!(r.u.iter().all(|x| x.is_finite()), "{:?}", r.u);
+        let bad = [Row {
+            g: V3::new(f64::NAN, 0.0, 0.0),
+            c: 1.0,
+        }];
+        let r = f.filter(&V3::new(0.0, 1.0, 0.0), &bad);
+        assert!(r.u.iter().all(|x| x.is_finite()));
+    }
+
+    /// Check KKT of min |u−u_n|² s.t. rows and box at `u`: primal feasibility and
+    /// that u_n − u lies in the cone of active constraint normals (solved by
+    /// projected gradient on the multipliers, i.e. NNLS).
+    fn kkt_residual(u: &V3, un: &V3, rows: &[Row], umax: f64) -> (f64, f64) {
+        let mut normals: Vec<V3> = Vec::new();
+        let mut viol: f64 = 0.0;
+        for r in rows {
+            let m = r.margin(u);
+            viol = viol.max(-m / r.scale(u));
+            if m < 1e-5 * r.scale(u) {
+                normals.push(r.g);
+            }
+        }
+        for j in 0..3 {
+            viol = viol.max((u[j].abs() - umax) / umax);
+            let mut e = V3::zeros();
+            if u[j] > umax - 1e-6 {
+                e[j] = -1.0;
+                normals.push(e);
+            } else if u[j] < -umax + 1e-6 {
+                e[j] = 1.0;
+                normals.push(e);
+            }
+        }
+        // Stationarity: 2(u − u_n) = Σ μ_k n_k, μ ≥ 0. NNLS by projected gradient.
+        let target = 2.0 * (u - un);
+        let mut mu = vec![0.0; normals.len()];
+        let lip: f64 = normals.iter().map(|n| n.norm_squared()).sum::<f64>().max(1e-12);
+        for _ in 0..20000 {
+            let mut res = -target;
+            for (k, n) in normals.iter().enumerate() {
+                res += mu[k] * n;
+            }
+            for (k, n) in normals.iter().enumerate() {
+                mu[k] = (mu[k] - n.dot(&res) / lip).max(0.0);
+            }
+        }
+        let mut res = -target;
+        for (k, n) in normals.iter().enumerate() {
+            res += mu[k] * n;
+        }
+        (viol, res.norm() / (1.0 + target.norm()))
+    }
+
+    #[test]
+    fn random_battery_satisfies_kkt() {
+        let mut rng = Lcg::new(2024);
+        let mut f = SafetyFilter::new(V3::repeat(5.0), 1e4);
+        let mut solved = 0;
+        for case in 0..200 {
+            let un = rng.v3(8.0);
+            let nrows = 1 + (rng.unit() * 4.0) as usize;
+            // Rows built to be feasible at a random interior point u0.
+            let u0 = rng.v3(4.0);
+            let rows: Vec<Row> = (0..nrows)
+                .map(|_| {
+                    let g = rng.v3(3.0);
+                    let c = g.dot(&u0) - rng.unit();
+                    Row { g, c }
+                })
+                .collect();
+            let r = f.filter(&un, &rows);
+            assert!(
+                matches!(r.report.status, QpStatus::Skipped | QpStatus::Solved),
+                "case {case}: {:?}",
+                r.report
+            );
+            let (viol, stat) = kkt_residual(&r.u, &un, &rows, 5.0);
+            assert!(viol <= 1e-6, "case {case}: violation {viol}");
+            assert!(stat < 1e-4, "case {case}: stationarity {stat} u={:?}", r.u);
+            // No feasible point on a coarse grid is closer to u_n.
+            let d = (r.u - un).norm_squared();
+            for i in 0..11 {
+                for j in 0..11 {
+                    for k in 0..11 {
+                        let w = V3::new(i as f64, j as f64, k as f64) - V3::repeat(5.0);
+                        if rows.iter().all(|r| r.margin(&w) >= 0.0) {
+                            assert!((w - un).norm_squared() >= d - 1e-6, "case {case}");
+                        }
+                    }
+                }
+            }
+            if r.report.status == QpStatus::Solved {
+                solved += 1;
+            }
+        }
+        assert!(solved > 50, "battery exercised the solver only {solved} times");
+    }
+}

@@ -1,0 +1,184 @@
+//! Child → orchestrator reports: JSON lines on the child's stdout (one event
+//! per line). Readable when debugging, and with serde_json's
+//! `float_roundtrip` every f64 parses back bit for bit.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+/// Distribution summary of a latency, in microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Percentiles {
+    pub count: u64,
+    pub mean: f64,
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+/// What one agent opened, in its own words (sent once its ports are connected).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentConnections {
+    pub agent: usize,
+    pub pid: u32,
+    /// Services this agent subscribed to.
+    pub subscribed: Vec<String>,
+    /// Services this agent publishes on.
+    pub published: Vec<String>,
+    /// Subscribed to `<run>/world`.
+    pub world: bool,
+    /// Subscribed to `<run>/leader` (only with a_i0 = 1).
+    pub leader: bool,
+    /// Followers whose `<run>/estimate/<j>` this agent subscribed to (sorted).
+    pub neighbour_estimates: Vec<usize>,
+}
+
+/// One service as iceoryx2's own dynamic configuration lists it at tick 0
+/// (collected by the plant): which nodes opened it and which ports exist.
+/// Node and port names are the process roles (`plant`, `agent-3`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ServiceWiring {
+    pub service: String,
+    pub nodes: Vec<String>,
+    pub publishers: Vec<String>,
+    pub subscribers: Vec<String>,
+}
+
+/// Per directed link j → i (agent i reading agent j's estimate).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LinkStaleness {
+    /// Publishing neighbour j.
+    pub from: usize,
+    /// Reading agent i.
+    pub to: usize,
+    /// Ticks k ≥ 1 where the estimate used was older than k − 1.
+    pub stale_ticks: u64,
+    /// Ticks k ≥ 1 where no usable estimate existed (the neighbour dropped out of the sums).
+    pub missing_ticks: u64,
+    /// Largest age (k − 1 − tick of the estimate used), in ticks.
+    pub max_age_ticks: u64,
+}
+
+/// An agent the plant stopped waiting for.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DeadAgent {
+    pub agent: usize,
+    /// First tick at which its input was forced to zero.
+    pub tick: u64,
+    pub reason: String,
+}
+
+/// Final report of the plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantDone<M> {
+    /// `plant::record::RunMetrics`.
+    pub metrics: M,
+    /// Ticks integrated.
+    pub ticks_done: u64,
+    /// All ticks of the scenario were run.
+    pub completed: bool,
+    /// Why the loop ended ("completed", "stop requested", "SIGTERM", "orchestrator gone").
+    pub stop_cause: String,
+    /// Plant publishes world k → last command of tick k received.
+    pub latency_us: Percentiles,
+    /// Realtime: ticks where at least one live agent's command of that tick
+    /// had not arrived by the next deadline (zero-order hold used the older one).
+    pub missed_ticks: u64,
+    /// Realtime: per agent, ticks whose command arrived late or never.
+    pub missed_per_agent: Vec<u64>,
+    /// Realtime: ticks the plant itself started later than one tick after its deadline.
+    pub overruns: u64,
+    /// Realtime: largest lateness of a tick start behind its deadline, µs.
+    pub max_lateness_us: f64,
+    pub dead_agents: Vec<DeadAgent>,
+    /// Wall time of the tick loop (tick 0 to the end), seconds.
+    pub loop_wall_s: f64,
+}
+
+/// Events of the plant process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum PlantEvent<M> {
+    /// Every agent is connected; tick 0 starts now.
+    Ready {
+        wiring: Vec<ServiceWiring>,
+        setup_ms: f64,
+    },
+    /// `tick` of `total` ticks done.
+    Progress { tick: u64, total: u64 },
+    /// An agent stopped answering (input forced to zero from then on).
+    AgentDead(DeadAgent),
+    /// The run's files are written.
+    Done(Box<PlantDone<M>>),
+    /// A fatal error; the plant exits non-zero after this.
+    Error { message: String },
+}
+
+/// Events of an agent process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum AgentEvent {
+    Connected(AgentConnections),
+    /// Clean exit after the plant's stop.
+    Done {
+        agent: usize,
+        ticks: u64,
+        links: Vec<LinkStaleness>,
+        /// Controller step wall time, µs.
+        step_us: Percentiles,
+    },
+    Error { agent: usize, message: String },
+}
+
+/// Encode one event as a JSON line (with the trailing newline).
+pub fn to_line<T: Serialize>(ev: &T) -> String {
+    let mut s = serde_json::to_string(ev).unwrap_or_else(|e| {
+        format!("{{\"Error\":{{\"message\":\"event not serialisable: {e}\"}}}}")
+    });
+    s.push('\n');
+    s
+}
+
+/// Decode one JSON line.
+pub fn from_line<T: DeserializeOwned>(line: &str) -> Result<T, serde_json::Error> {
+    serde_json::from_str(line.trim_end())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floats_survive_a_json_line_bit_for_bit() {
+        let awkward = [
+            0.1 + 0.2,
+            1.0 / 3.0,
+            std::f64::consts::PI * 1e-300,
+            -2.2250738585072014e-308,
+            123456789.12345679,
+        ];
+        let ev: PlantEvent<Vec<f64>> = PlantEvent::Done(Box::new(PlantDone {
+            metrics: awkward.to_vec(),
+            ticks_done: 3,
+            completed: true,
+            stop_cause: "completed".into(),
+            latency_us: Percentiles::default(),
+            missed_ticks: 0,
+            missed_per_agent: vec![0, 1],
+            overruns: 0,
+            max_lateness_us: 0.0,
+            dead_agents: vec![],
+            loop_wall_s: 0.5,
+        }));
+        let line = to_line(&ev);
+        assert!(line.ends_with('\n'));
+        let back: PlantEvent<Vec<f64>> = from_line(&line).unwrap();
+        match back {
+            PlantEvent::Done(d) => {
+                for (a, b) in d.metrics.iter().zip(awkward.iter()) {
+                    assert_eq!(a.to_bits(), b.to_bits());
+                }
+            }
+            other => panic!("wrong event {other:?}"),
+        }
+    }
+}

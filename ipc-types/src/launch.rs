@@ -1,0 +1,284 @@
+//! What each child process receives at start (over its stdin), the per-run
+//! iceoryx2 isolation (prefix + root directory) and the clean-up of a run's
+//! files.
+//!
+//! Wire format on the child's stdin: a little-endian `u64` byte count, then
+//! the [`LaunchConfig`] encoded with bincode 2 (serde, `config::standard()`).
+//! The pipe stays open afterwards: a line `stop` asks the child to stop, end
+//! of file means the orchestrator is gone.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::{FileName, Path as IoxPath, SemanticString};
+use scenario::{Mode, Scenario};
+use serde::{Deserialize, Serialize};
+
+use crate::IpcError;
+
+/// Version of the launch/message protocol; a child refuses a different one.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Directory under which every run gets its own iceoryx2 root.
+pub const IOX_ROOT_BASE: &str = "/tmp/safeswarm-iox2";
+/// Where POSIX shared memory lives on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Identity and iceoryx2 isolation of one run.
+///
+/// The prefix is `ss<orchestrator pid>x<nonce>_`; every shared-memory segment
+/// iceoryx2 creates for the run starts with it, and the root directory is
+/// `IOX_ROOT_BASE/<run_id>/`. Encoding the orchestrator's pid lets a later run
+/// recognise (and remove) the leftovers of an orchestrator that died.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunIds {
+    /// `ss<pid>x<nonce>` (also used in service names).
+    pub run_id: String,
+    /// `<run_id>_`: the iceoryx2 file prefix.
+    pub iox_prefix: String,
+    /// The iceoryx2 root path of this run.
+    pub iox_root: PathBuf,
+}
+
+impl RunIds {
+    /// Fresh ids for a run owned by process `owner_pid` (unique within the
+    /// process too: a counter and the clock make the nonce).
+    pub fn new(owner_pid: u32) -> Self {
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let c = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        // 32 bits of the clock and the counter: short names, no collision in practice
+        // (the pid already separates concurrent orchestrators).
+        let nonce = (now ^ (c.wrapping_mul(0x9E37_79B9_7F4A_7C15))) & 0xffff_ffff;
+        let run_id = format!("ss{owner_pid}x{nonce:08x}");
+        Self::from_run_id(&run_id)
+    }
+
+    /// Ids of an existing run id.
+    pub fn from_run_id(run_id: &str) -> Self {
+        Self {
+            run_id: run_id.to_string(),
+            iox_prefix: format!("{run_id}_"),
+            iox_root: Path::new(IOX_ROOT_BASE).join(run_id),
+        }
+    }
+
+    /// The iceoryx2 configuration every process of this run uses.
+    pub fn iox_config(&self) -> Result<Config, IpcError> {
+        let mut cfg = Config::default();
+        cfg.global.prefix =
+            FileName::new(self.iox_prefix.as_bytes()).map_err(|e| IpcError::Config {
+                message: format!("prefix {:?}: {e:?}", self.iox_prefix),
+            })?;
+        let root = self.iox_root.to_string_lossy();
+        let mut root_s = root.to_string();
+        if !root_s.ends_with('/') {
+            root_s.push('/');
+        }
+        let p = IoxPath::new(root_s.as_bytes()).map_err(|e| IpcError::Config {
+            message: format!("root {root_s:?}: {e:?}"),
+        })?;
+        cfg.global.set_root_path(&p);
+        Ok(cfg)
+    }
+
+    /// Remove every file of this run: `/dev/shm/<prefix>*` (including the
+    /// `global_mgmt` segment iceoryx2 leaves even after a clean shutdown) and
+    /// the root directory. Returns how many entries were removed.
+    pub fn remove_files(&self) -> usize {
+        remove_prefixed(Path::new(SHM_DIR), &self.iox_prefix)
+            + remove_dir(&self.iox_root)
+            + remove_prefixed(Path::new("/tmp"), &self.iox_prefix)
+    }
+
+    /// Files of this run that still exist (for checks and tests).
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let mut v = list_prefixed(Path::new(SHM_DIR), &self.iox_prefix);
+        if self.iox_root.exists() {
+            v.push(self.iox_root.clone());
+        }
+        v.extend(list_prefixed(Path::new("/tmp"), &self.iox_prefix));
+        v
+    }
+}
+
+/// The orchestrator pid encoded in a run id or file name `ss<pid>x<nonce>...`.
+pub fn owner_pid_of(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix("ss")?;
+    let x = rest.find('x')?;
+    let pid: u32 = rest[..x].parse().ok()?;
+    let after = &rest[x + 1..];
+    let hex: String = after.chars().take_while(|c| c.is_ascii_hexdigit()).collect();
+    if hex.len() != 8 {
+        return None;
+    }
+    Some(pid)
+}
+
+/// The run id `ss<pid>x<nonce>` at the start of `name`, if any.
+pub fn run_id_of(name: &str) -> Option<String> {
+    owner_pid_of(name)?;
+    let x = name.find('x')?;
+    Some(name[..x + 9].to_string())
+}
+
+/// Remove the files of every run whose owning process is no longer alive
+/// (`is_alive(pid)` decides). Returns the run ids that were swept.
+pub fn sweep_stale_runs(is_alive: impl Fn(u32) -> bool) -> Vec<String> {
+    let mut ids = std::collections::BTreeSet::new();
+    for dir in [Path::new(SHM_DIR), Path::new(IOX_ROOT_BASE)] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if let (Some(pid), Some(id)) = (owner_pid_of(&name), run_id_of(&name)) {
+                    if !is_alive(pid) {
+                        ids.insert(id);
+                    }
+                }
+            }
+        }
+    }
+    for id in &ids {
+        RunIds::from_run_id(id).remove_files();
+    }
+    ids.into_iter().collect()
+}
+
+fn list_prefixed(dir: &Path, prefix: &str) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                v.push(e.path());
+            }
+        }
+    }
+    v
+}
+
+fn remove_prefixed(dir: &Path, prefix: &str) -> usize {
+    let mut n = 0;
+    for p in list_prefixed(dir, prefix) {
+        let ok = if p.is_dir() {
+            std::fs::remove_dir_all(&p).is_ok()
+        } else {
+            std::fs::remove_file(&p).is_ok()
+        };
+        n += ok as usize;
+    }
+    n
+}
+
+fn remove_dir(p: &Path) -> usize {
+    if p.exists() && std::fs::remove_dir_all(p).is_ok() {
+        1
+    } else {
+        0
+    }
+}
+
+/// Which process a child is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Role {
+    Plant,
+    /// Follower with this 0-based index.
+    Agent(u32),
+}
+
+/// Everything a child process needs, sent by the orchestrator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LaunchConfig {
+    /// Must equal [`PROTOCOL_VERSION`].
+    pub protocol: u32,
+    pub role: Role,
+    /// The resolved scenario (with the command line's overrides applied).
+    pub scenario: Scenario,
+    /// Lockstep or realtime (overrides `scenario.mode`).
+    pub mode: Mode,
+    pub run: RunIds,
+    /// The run directory (the plant writes `trajectory.csv` there).
+    pub out_dir: PathBuf,
+    /// The orchestrator's pid: a child exits when it is gone.
+    pub orchestrator_pid: u32,
+    /// The plant's pid (agents exit when it is gone); 0 for the plant itself.
+    pub plant_pid: u32,
+    /// Pin the process to this CPU (None: let the scheduler place it).
+    pub cpu: Option<usize>,
+}
+
+impl LaunchConfig {
+    /// Length-prefixed bincode frame (see the module docs).
+    pub fn encode(&self) -> Result<Vec<u8>, IpcError> {
+        let body = bincode::serde::encode_to_vec(self, bincode::config::standard())
+            .map_err(|e| IpcError::Launch(format!("encode: {e}")))?;
+        let mut out = Vec::with_capacity(body.len() + 8);
+        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        out.extend_from_slice(&body);
+        Ok(out)
+    }
+
+    /// Write the frame to `w` (the child's stdin) and flush.
+    pub fn write_to(&self, w: &mut impl Write) -> Result<(), IpcError> {
+        let bytes = self.encode()?;
+        w.write_all(&bytes)
+            .and_then(|_| w.flush())
+            .map_err(|e| IpcError::Launch(format!("write: {e}")))
+    }
+
+    /// Read one frame from `r` (the child's stdin) and check the protocol version.
+    pub fn read_from(r: &mut impl Read) -> Result<Self, IpcError> {
+        let mut len = [0u8; 8];
+        r.read_exact(&mut len)
+            .map_err(|e| IpcError::Launch(format!("read length: {e}")))?;
+        let len = u64::from_le_bytes(len);
+        if len > 64 << 20 {
+            return Err(IpcError::Launch(format!(
+                "launch config of {len} bytes: not a safeswarm launch frame"
+            )));
+        }
+        let mut body = vec![0u8; len as usize];
+        r.read_exact(&mut body)
+            .map_err(|e| IpcError::Launch(format!("read body: {e}")))?;
+        let (cfg, used): (LaunchConfig, usize) =
+            bincode::serde::decode_from_slice(&body, bincode::config::standard())
+                .map_err(|e| IpcError::Launch(format!("decode: {e}")))?;
+        if used != body.len() {
+            return Err(IpcError::Launch(format!(
+                "decode: {used} of {} bytes used",
+                body.len()
+            )));
+        }
+        if cfg.protocol != PROTOCOL_VERSION {
+            return Err(IpcError::Launch(format!(
+                "protocol {} but this binary speaks {PROTOCOL_VERSION} (mixed builds?)",
+                cfg.protocol
+            )));
+        }
+        Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_ids_encode_the_owner_pid() {
+        let a = RunIds::new(4242);
+        let b = RunIds::new(4242);
+        assert_ne!(a.run_id, b.run_id);
+        assert_eq!(owner_pid_of(&a.run_id), Some(4242));
+        assert_eq!(owner_pid_of(&format!("{}abc.dynamic", a.iox_prefix)), Some(4242));
+        assert_eq!(run_id_of(&format!("{}foo", a.iox_prefix)).as_deref(), Some(a.run_id.as_str()));
+        assert!(a.iox_prefix.ends_with('_'));
+        assert!(a.iox_root.starts_with(IOX_ROOT_BASE));
+        assert_eq!(owner_pid_of("iox2_something"), None);
+        assert_eq!(owner_pid_of("ss12xzz"), None);
+        assert!(a.iox_config().is_ok());
+    }
+}

@@ -1,0 +1,283 @@
+//! The zero-copy messages exchanged over iceoryx2.
+//!
+//! Every type is `#[repr(C)]`, contains only fixed-size plain data (no
+//! pointers, no heap) and carries an explicit `#[type_name]`, so a plant and
+//! an agent built separately still agree on the service's type (iceoryx2
+//! compares the name, size and alignment). All physical quantities are `f64`
+//! copied bit for bit from the plant/controller: the multi-process run is
+//! bit-identical to the in-process reference.
+//!
+//! Enumerations that travel in shared memory are `u32` codes with `TryFrom`
+//! conversions (an out-of-range discriminant written by a buggy peer must not
+//! be undefined behaviour in the reader).
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Capacity of the per-follower arrays (the runtime supports up to this many followers).
+pub const MAX_FOLLOWERS: usize = 64;
+/// Capacity of the obstacle array.
+pub const MAX_OBSTACLES: usize = 64;
+
+/// Position and velocity of one follower, p_i and v_i of (3).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::BodyState.v1")]
+pub struct BodyState {
+    pub p: [f64; 3],
+    pub v: [f64; 3],
+}
+
+/// One obstacle at time t: centre p_ob, its velocity and acceleration, and the
+/// safety distance d_ob of (32).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::ObstacleMsg.v1")]
+pub struct ObstacleMsg {
+    pub p: [f64; 3],
+    pub v: [f64; 3],
+    pub a: [f64; 3],
+    pub radius: f64,
+}
+
+/// The world at tick k, published by the plant on `<run>/world` (without the
+/// leader: the leader's state has its own service so that only followers with
+/// a_i0 = 1 can see it).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("safeswarm::WorldMsg.v1")]
+pub struct WorldMsg {
+    pub tick: u64,
+    /// t = k dt.
+    pub t: f64,
+    /// Number of valid entries in `followers`.
+    pub n_followers: u32,
+    /// Number of valid entries in `obstacles`.
+    pub n_obstacles: u32,
+    pub followers: [BodyState; MAX_FOLLOWERS],
+    pub obstacles: [ObstacleMsg; MAX_OBSTACLES],
+}
+
+impl Default for WorldMsg {
+    fn default() -> Self {
+        Self {
+            tick: 0,
+            t: 0.0,
+            n_followers: 0,
+            n_obstacles: 0,
+            followers: [BodyState::default(); MAX_FOLLOWERS],
+            obstacles: [ObstacleMsg::default(); MAX_OBSTACLES],
+        }
+    }
+}
+
+impl WorldMsg {
+    /// The valid followers (clamped to the capacity, so a corrupt count cannot panic).
+    pub fn followers(&self) -> &[BodyState] {
+        &self.followers[..(self.n_followers as usize).min(MAX_FOLLOWERS)]
+    }
+    /// The valid obstacles.
+    pub fn obstacles(&self) -> &[ObstacleMsg] {
+        &self.obstacles[..(self.n_obstacles as usize).min(MAX_OBSTACLES)]
+    }
+}
+
+/// The virtual leader's state at tick k (p_0, v_0 and a_0), on `<run>/leader`.
+/// Only followers with a leader edge (a_i0 = 1) subscribe.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::LeaderMsg.v1")]
+pub struct LeaderMsg {
+    pub tick: u64,
+    pub t: f64,
+    pub p: [f64; 3],
+    pub v: [f64; 3],
+    pub a: [f64; 3],
+}
+
+/// Follower `agent`'s estimate (χ_i, ς_i) of the leader's position and
+/// velocity after its observer update (16) at tick `tick`; on
+/// `<run>/estimate/<agent>`, read by its graph neighbours at tick `tick + 1`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::EstimateMsg.v1")]
+pub struct EstimateMsg {
+    pub tick: u64,
+    pub agent: u32,
+    pub _reserved: u32,
+    pub chi: [f64; 3],
+    pub zeta: [f64; 3],
+}
+
+/// Outcome of the agent's safety QP, as a shared-memory code.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QpCode {
+    Disabled = 0,
+    Skipped = 1,
+    Solved = 2,
+    Relaxed = 3,
+    Failed = 4,
+}
+
+impl TryFrom<u32> for QpCode {
+    type Error = u32;
+    fn try_from(v: u32) -> Result<Self, u32> {
+        Ok(match v {
+            0 => QpCode::Disabled,
+            1 => QpCode::Skipped,
+            2 => QpCode::Solved,
+            3 => QpCode::Relaxed,
+            4 => QpCode::Failed,
+            other => return Err(other),
+        })
+    }
+}
+
+/// Follower `agent`'s command for tick `tick` with its diagnostics, on
+/// `<run>/command/<agent>` (one service per agent, read by the plant).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::CommandMsg.v1")]
+pub struct CommandMsg {
+    pub tick: u64,
+    pub agent: u32,
+    /// [`QpCode`] as u32.
+    pub qp_status: u32,
+    /// Safe input u* of (43).
+    pub u: [f64; 3],
+    /// Nominal input u_n of (25).
+    pub u_nominal: [f64; 3],
+    /// Estimates after this tick's update (16).
+    pub chi: [f64; 3],
+    pub zeta: [f64; 3],
+    /// Disturbance estimate Θ̂ of (10).
+    pub theta_hat: [f64; 3],
+    /// Wall time spent in the QP solver, µs.
+    pub solve_us: f64,
+    pub active_rows: u32,
+    pub rows: u32,
+    /// Wall time of the whole controller step in the agent, ns.
+    pub step_ns: u64,
+}
+
+/// Codes of [`ControlMsg::kind`].
+pub mod control {
+    /// Stop: the run is over (or was stopped); agents exit cleanly.
+    pub const STOP: u32 = 1;
+}
+
+/// Plant → agents lifecycle message, on `<run>/control`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::ControlMsg.v1")]
+pub struct ControlMsg {
+    /// One of [`control`]'s codes.
+    pub kind: u32,
+    pub _reserved: u32,
+    /// Last tick the plant published.
+    pub tick: u64,
+}
+
+/// Codes of [`StatusMsg::kind`].
+pub mod status {
+    /// Every port of the agent exists and sees its peers; repeated until the
+    /// agent receives world tick 0.
+    pub const READY: u32 = 1;
+}
+
+/// Agent → plant lifecycle message, on `<run>/status` (one service, every
+/// agent publishes on it). Carries the agent's own report of what it opened.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("safeswarm::StatusMsg.v1")]
+pub struct StatusMsg {
+    /// One of [`status`]'s codes.
+    pub kind: u32,
+    pub agent: u32,
+    pub pid: u32,
+    /// 1 if the agent subscribed to the leader service.
+    pub leader: u32,
+    /// Number of valid entries in `neighbours`.
+    pub n_neighbours: u32,
+    pub _reserved: u32,
+    /// Followers whose estimate service this agent subscribed to.
+    pub neighbours: [u32; MAX_FOLLOWERS],
+}
+
+impl Default for StatusMsg {
+    fn default() -> Self {
+        Self {
+            kind: 0,
+            agent: 0,
+            pid: 0,
+            leader: 0,
+            n_neighbours: 0,
+            _reserved: 0,
+            neighbours: [0; MAX_FOLLOWERS],
+        }
+    }
+}
+
+impl StatusMsg {
+    /// The valid neighbour entries.
+    pub fn neighbours(&self) -> &[u32] {
+        &self.neighbours[..(self.n_neighbours as usize).min(MAX_FOLLOWERS)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::prelude::ZeroCopySend;
+
+    #[test]
+    fn type_names_are_explicit_and_distinct() {
+        let names = unsafe {
+            [
+                <WorldMsg as ZeroCopySend>::type_name(),
+                <LeaderMsg as ZeroCopySend>::type_name(),
+                <EstimateMsg as ZeroCopySend>::type_name(),
+                <CommandMsg as ZeroCopySend>::type_name(),
+                <ControlMsg as ZeroCopySend>::type_name(),
+                <StatusMsg as ZeroCopySend>::type_name(),
+            ]
+        };
+        for n in names {
+            assert!(n.starts_with("safeswarm::"), "{n}");
+        }
+        let mut sorted = names.to_vec();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted.len(), names.len());
+    }
+
+    #[test]
+    fn counts_are_clamped() {
+        let mut w = WorldMsg {
+            n_followers: 1000,
+            ..Default::default()
+        };
+        assert_eq!(w.followers().len(), MAX_FOLLOWERS);
+        w.n_followers = 3;
+        assert_eq!(w.followers().len(), 3);
+        let s = StatusMsg {
+            n_neighbours: 70,
+            ..Default::default()
+        };
+        assert_eq!(s.neighbours().len(), MAX_FOLLOWERS);
+    }
+
+    #[test]
+    fn qp_code_round_trip() {
+        for c in [
+            QpCode::Disabled,
+            QpCode::Skipped,
+            QpCode::Solved,
+            QpCode::Relaxed,
+            QpCode::Failed,
+        ] {
+            assert_eq!(QpCode::try_from(c as u32), Ok(c));
+        }
+        assert_eq!(QpCode::try_from(17), Err(17));
+    }
+}

@@ -1,0 +1,222 @@
+//! Service naming scheme and the one place where every service's settings are
+//! fixed (so the plant and the agents always open a service identically).
+//!
+//! Names, for a run id `R`:
+//!
+//! | service | pattern | publishers → subscribers |
+//! | --- | --- | --- |
+//! | `safeswarm/R/world` | pub-sub [`WorldMsg`] | plant → every agent |
+//! | `safeswarm/R/leader` | pub-sub [`LeaderMsg`] | plant → agents with a_i0 = 1 only |
+//! | `safeswarm/R/estimate/<i>` | pub-sub [`EstimateMsg`] | agent i → its graph neighbours |
+//! | `safeswarm/R/command/<i>` | pub-sub [`CommandMsg`] | agent i → plant |
+//! | `safeswarm/R/status` | pub-sub [`StatusMsg`] | every agent → plant |
+//! | `safeswarm/R/control` | pub-sub [`ControlMsg`] | plant → every agent |
+//! | `safeswarm/R/wake` | event | plant → every agent (realtime wake-up) |
+//!
+//! Indices `<i>` are 0-based follower indices. Every service is sized for
+//! [`MAX_FOLLOWERS`] followers (iceoryx2's defaults are 8 subscribers, 2
+//! publishers, 20 nodes).
+
+use std::fmt::Debug;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::Node;
+use iceoryx2::prelude::{ipc, ServiceName, ZeroCopySend};
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::messages::*;
+use crate::IpcError;
+
+/// A publish-subscribe service of this project.
+pub type PubSub<T> = PubSubFactory<ipc::Service, T, ()>;
+/// An event service of this project.
+pub type Event = EventFactory<ipc::Service>;
+
+/// Room for monitoring tools on top of the followers and the plant.
+const SPARE_PORTS: usize = 8;
+
+/// The service names of one run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    base: String,
+}
+
+impl ServiceNames {
+    pub fn new(run_id: &str) -> Self {
+        Self {
+            base: format!("safeswarm/{run_id}"),
+        }
+    }
+    pub fn world(&self) -> String {
+        format!("{}/world", self.base)
+    }
+    pub fn leader(&self) -> String {
+        format!("{}/leader", self.base)
+    }
+    pub fn estimate(&self, i: usize) -> String {
+        format!("{}/estimate/{i}", self.base)
+    }
+    pub fn command(&self, i: usize) -> String {
+        format!("{}/command/{i}", self.base)
+    }
+    pub fn status(&self) -> String {
+        format!("{}/status", self.base)
+    }
+    pub fn control(&self) -> String {
+        format!("{}/control", self.base)
+    }
+    pub fn wake(&self) -> String {
+        format!("{}/wake", self.base)
+    }
+}
+
+/// Queue settings of a pub-sub service.
+#[derive(Debug, Clone, Copy)]
+struct Sizing {
+    publishers: usize,
+    subscribers: usize,
+    buffer: usize,
+}
+
+/// One producer, read by up to every follower (world, leader, control,
+/// estimates). A small buffer with safe overflow: a reader that lags behind
+/// (realtime) loses the oldest samples, never blocks the writer.
+const FAN_OUT: Sizing = Sizing {
+    publishers: 2,
+    subscribers: MAX_FOLLOWERS + SPARE_PORTS,
+    buffer: 8,
+};
+/// One agent → the plant.
+const POINT_TO_POINT: Sizing = Sizing {
+    publishers: 2,
+    subscribers: 2 + SPARE_PORTS,
+    buffer: 8,
+};
+/// Every agent → the plant.
+const FAN_IN: Sizing = Sizing {
+    publishers: MAX_FOLLOWERS + SPARE_PORTS,
+    subscribers: 2 + SPARE_PORTS,
+    buffer: MAX_FOLLOWERS * 2,
+};
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| IpcError::Name {
+        name: name.to_string(),
+        message: format!("{e:?}"),
+    })
+}
+
+/// Open or create a pub-sub service, retrying while another process is
+/// creating the same service concurrently.
+fn pub_sub<T: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    s: Sizing,
+) -> Result<PubSub<T>, IpcError> {
+    let sn = service_name(name)?;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let r = node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .max_publishers(s.publishers)
+            .max_subscribers(s.subscribers)
+            .max_nodes(s.publishers.max(s.subscribers) + SPARE_PORTS)
+            .subscriber_max_buffer_size(s.buffer)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create();
+        match r {
+            Ok(f) => return Ok(f),
+            Err(e) if Instant::now() < deadline => {
+                // Typically `IsBeingCreatedByAnotherInstance`/`SystemInFlux`.
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            Err(e) => {
+                return Err(IpcError::Service {
+                    name: name.to_string(),
+                    message: format!("{e:?}"),
+                })
+            }
+        }
+    }
+}
+
+/// `<run>/world`.
+pub fn world(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<WorldMsg>, IpcError> {
+    pub_sub(node, &n.world(), FAN_OUT)
+}
+/// `<run>/leader`.
+pub fn leader(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<LeaderMsg>, IpcError> {
+    pub_sub(node, &n.leader(), FAN_OUT)
+}
+/// `<run>/estimate/<i>`.
+pub fn estimate(
+    node: &Node<ipc::Service>,
+    n: &ServiceNames,
+    i: usize,
+) -> Result<PubSub<EstimateMsg>, IpcError> {
+    pub_sub(node, &n.estimate(i), FAN_OUT)
+}
+/// `<run>/command/<i>`.
+pub fn command(
+    node: &Node<ipc::Service>,
+    n: &ServiceNames,
+    i: usize,
+) -> Result<PubSub<CommandMsg>, IpcError> {
+    pub_sub(node, &n.command(i), POINT_TO_POINT)
+}
+/// `<run>/status`.
+pub fn status(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<StatusMsg>, IpcError> {
+    pub_sub(node, &n.status(), FAN_IN)
+}
+/// `<run>/control`.
+pub fn control(
+    node: &Node<ipc::Service>,
+    n: &ServiceNames,
+) -> Result<PubSub<ControlMsg>, IpcError> {
+    pub_sub(node, &n.control(), FAN_OUT)
+}
+/// `<run>/wake`: the plant's per-tick wake-up for agents that block (realtime).
+pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcError> {
+    let name = n.wake();
+    let sn = service_name(&name)?;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let r = node
+            .service_builder(&sn)
+            .event()
+            .max_listeners(MAX_FOLLOWERS + SPARE_PORTS)
+            .max_notifiers(2 + SPARE_PORTS)
+            .max_nodes(MAX_FOLLOWERS + 2 * SPARE_PORTS)
+            .open_or_create();
+        match r {
+            Ok(f) => return Ok(f),
+            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
+            Err(e) => {
+                return Err(IpcError::Service {
+                    name,
+                    message: format!("{e:?}"),
+                })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_follow_the_scheme() {
+        let n = ServiceNames::new("ss12x3");
+        assert_eq!(n.world(), "safeswarm/ss12x3/world");
+        assert_eq!(n.leader(), "safeswarm/ss12x3/leader");
+        assert_eq!(n.estimate(3), "safeswarm/ss12x3/estimate/3");
+        assert_eq!(n.command(0), "safeswarm/ss12x3/command/0");
+        assert_ne!(n.estimate(1), n.estimate(11));
+        assert!(ServiceName::new(&n.estimate(63)).is_ok());
+    }
+}

@@ -1,0 +1,146 @@
+//! The waiting strategy for this machine class (2 vCPUs, more processes than
+//! cores).
+//!
+//! Measured: pure busy-spinning with more processes than cores collapses to
+//! milliseconds per tick, blocking on an iceoryx2 event costs ~80–100 µs per
+//! wake-up, `sched_yield` polling ~5 µs per tick for 4 agents. So a waiter
+//! first polls with `sched_yield` between polls (it gives the core to a
+//! runnable peer, and returns at once when there is none) for a bounded
+//! time, then blocks in short naps: on an iceoryx2 listener with a timeout
+//! when it has one (iceoryx2 0.10 can lose a wake-up under load: never block
+//! without a timeout, always poll before blocking), else a plain sleep. An
+//! idle process therefore burns at most `spin_for` of CPU per wait.
+
+use std::time::{Duration, Instant};
+
+/// How long to poll before napping, and how long a nap is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WaitPolicy {
+    /// Yield-poll this long after the wait began.
+    pub spin_for: Duration,
+    /// Then nap this long between polls.
+    pub nap: Duration,
+}
+
+impl WaitPolicy {
+    /// Lockstep: the next message normally arrives within tens of µs; naps
+    /// only when a peer is stalled (or the run is being set up).
+    pub const LOCKSTEP: WaitPolicy = WaitPolicy {
+        spin_for: Duration::from_millis(5),
+        nap: Duration::from_micros(200),
+    };
+    /// Realtime agents between ticks: a short poll, then block on the wake
+    /// event (the plant notifies every tick).
+    pub const REALTIME_AGENT: WaitPolicy = WaitPolicy {
+        spin_for: Duration::from_micros(30),
+        nap: Duration::from_millis(3),
+    };
+    /// Set-up phases (connecting, waiting for readiness).
+    pub const SETUP: WaitPolicy = WaitPolicy {
+        spin_for: Duration::from_micros(200),
+        nap: Duration::from_millis(1),
+    };
+}
+
+/// Back-off state of one wait.
+#[derive(Debug, Clone)]
+pub struct Backoff {
+    start: Instant,
+    policy: WaitPolicy,
+    polls: u64,
+}
+
+impl Backoff {
+    pub fn new(policy: WaitPolicy) -> Self {
+        Self {
+            start: Instant::now(),
+            policy,
+            polls: 0,
+        }
+    }
+
+    /// Time since the wait began.
+    pub fn elapsed(&self) -> Duration {
+        self.start.elapsed()
+    }
+
+    /// Number of empty polls so far.
+    pub fn polls(&self) -> u64 {
+        self.polls
+    }
+
+    /// Called after a poll found nothing: yield, or nap with `block(nap)`
+    /// (which should block on a listener with that timeout, or sleep).
+    #[inline]
+    pub fn idle(&mut self, block: impl FnOnce(Duration)) {
+        self.polls += 1;
+        if self.start.elapsed() < self.policy.spin_for {
+            yield_now();
+        } else {
+            block(self.policy.nap);
+        }
+    }
+
+    /// [`Backoff::idle`] with a plain sleep as the nap.
+    #[inline]
+    pub fn idle_sleep(&mut self) {
+        self.idle(std::thread::sleep)
+    }
+}
+
+/// `sched_yield(2)`.
+#[inline]
+pub fn yield_now() {
+    // SAFETY: no preconditions.
+    unsafe {
+        libc::sched_yield();
+    }
+}
+
+/// Sleep until `deadline`: a plain sleep for all but the last `spin` of it,
+/// then yield-polling the clock (sleep granularity and timer slack are
+/// ~50–100 µs on this machine class).
+pub fn sleep_until(deadline: Instant, spin: Duration) {
+    loop {
+        let now = Instant::now();
+        if now >= deadline {
+            return;
+        }
+        let left = deadline - now;
+        if left > spin {
+            std::thread::sleep(left - spin);
+        } else {
+            yield_now();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backoff_switches_from_yielding_to_napping() {
+        let mut b = Backoff::new(WaitPolicy {
+            spin_for: Duration::ZERO,
+            nap: Duration::from_micros(1),
+        });
+        let mut naps = 0;
+        b.idle(|d| {
+            assert_eq!(d, Duration::from_micros(1));
+            naps += 1;
+        });
+        assert_eq!(naps, 1);
+        let mut b = Backoff::new(WaitPolicy {
+            spin_for: Duration::from_secs(3600),
+            nap: Duration::from_micros(1),
+        });
+        b.idle(|_| panic!("must yield, not nap, during the spin phase"));
+        assert_eq!(b.polls(), 1);
+    }
+
+    #[test]
+    fn sleep_until_a_past_deadline_returns() {
+        sleep_until(Instant::now(), Duration::from_micros(100));
+    }
+}

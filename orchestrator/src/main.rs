@@ -1,0 +1,172 @@
+//! `orchestrator`: the command line of safeswarm.
+//!
+//! Exit status: 0 the run completed; 1 error (bad scenario, I/O, ...);
+//! 2 usage error; 3 a child process failed; 130 interrupted (Ctrl-C/SIGTERM).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use orchestrator::report::{self, Ending, Percentiles, RunInfo};
+use orchestrator::{figures, inprocess, rundir};
+use scenario::{Mode, Scenario};
+
+#[derive(Parser)]
+#[command(name = "orchestrator", version, about = "Run safeswarm scenarios")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Lockstep,
+    Realtime,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario and write its run directory.
+    Up {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Run plant and agents in this one process (the reference).
+        #[arg(long)]
+        in_process: bool,
+        /// Override the scenario's mode (multi-process only).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Override the scenario's duration (seconds of simulated time).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Run directory (default runs/<scenario>-<UTC timestamp>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Skip the PNG figures.
+        #[arg(long)]
+        no_figures: bool,
+        /// No progress bar and no summary on the terminal.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Validate a scenario file and print what it describes.
+    Check {
+        scenario: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Check { scenario } => {
+            let s = scenario::load(&scenario)?;
+            println!(
+                "{}: ok: {} followers, {} obstacles, {} ticks of {} s, leader edges {:?}",
+                scenario.display(),
+                s.n_followers(),
+                s.obstacles.len(),
+                s.ticks(),
+                s.dt,
+                s.graph.leader_edges.iter().map(|i| i + 1).collect::<Vec<_>>()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Up {
+            scenario: path,
+            in_process,
+            mode,
+            duration,
+            out,
+            no_figures,
+            quiet,
+        } => {
+            let mut s = scenario::load(&path)?;
+            if let Some(d) = duration {
+                anyhow::ensure!(
+                    d.is_finite() && d > 0.0,
+                    "--duration must be a positive number of seconds, got {d}"
+                );
+                s.duration = d;
+            }
+            if let Some(m) = mode {
+                s.mode = match m {
+                    ModeArg::Lockstep => Mode::Lockstep,
+                    ModeArg::Realtime => Mode::Realtime,
+                };
+            }
+            let dir = out.unwrap_or_else(|| rundir::default_dir(&s.name));
+            rundir::prepare(&dir)?;
+            up(&s, &dir, in_process, !no_figures, quiet)
+        }
+    }
+}
+
+fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} ticks ({per_sec}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool, quiet: bool) -> Result<ExitCode> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    let bar = progress_bar(s.ticks(), quiet);
+    let (metrics, info) = if in_process {
+        let o = inprocess::run(s, dir, |done, _| bar.set_position(done), &stop)?;
+        let ending = if o.completed { Ending::Completed } else { Ending::Interrupted };
+        let info = RunInfo {
+            scenario: s,
+            mode: "in-process",
+            ticks_done: o.ticks_done,
+            wall_s: o.wall_s,
+            ending,
+            plant_pid: None,
+            agent_pids: vec![],
+            missed_ticks: 0,
+            latency_us: Percentiles::default(),
+            extra: Default::default(),
+        };
+        (o.metrics, info)
+    } else {
+        anyhow::bail!("multi-process runtime not wired yet");
+    };
+    bar.finish_and_clear();
+    let summary = report::summary(&metrics, &info)?;
+    report::write_summary(dir, &summary)?;
+    if with_figures {
+        figures::draw_all(s, &metrics, &dir.join("figures")).context("drawing figures")?;
+    }
+    if !quiet {
+        print!("{}", report::human(&summary, dir));
+    }
+    Ok(match info.ending {
+        Ending::Completed => ExitCode::SUCCESS,
+        Ending::Interrupted => ExitCode::from(130),
+        Ending::ChildFailed(_) => ExitCode::from(3),
+    })
+}

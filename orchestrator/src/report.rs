@@ -1,0 +1,202 @@
+//! `summary.json` (DESIGN.md "Run outputs") and the short human summary
+//! printed at the end of a run.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use serde_json::{json, Map, Value};
+
+use scenario::Scenario;
+
+/// Percentiles of a latency distribution, microseconds.
+#[derive(Debug, Clone, Copy, Default, Serialize, serde::Deserialize, PartialEq)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// From an hdrhistogram recorded in nanoseconds.
+    pub fn from_histogram_ns(h: &hdrhistogram::Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        let us = |v: u64| v as f64 / 1000.0;
+        Self {
+            p50: us(h.value_at_quantile(0.5)),
+            p90: us(h.value_at_quantile(0.9)),
+            p99: us(h.value_at_quantile(0.99)),
+            p999: us(h.value_at_quantile(0.999)),
+            max: us(h.max()),
+        }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ending {
+    Completed,
+    Interrupted,
+    ChildFailed(String),
+}
+
+impl Ending {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Ending::Completed => "completed",
+            Ending::Interrupted => "interrupted",
+            Ending::ChildFailed(_) => "child-failed",
+        }
+    }
+}
+
+/// Everything about a run that is not in the plant's metrics.
+#[derive(Debug, Clone)]
+pub struct RunInfo<'a> {
+    pub scenario: &'a Scenario,
+    /// `lockstep` | `realtime` | `in-process`.
+    pub mode: &'a str,
+    pub ticks_done: u64,
+    pub wall_s: f64,
+    pub ending: Ending,
+    pub plant_pid: Option<u32>,
+    pub agent_pids: Vec<u32>,
+    pub missed_ticks: u64,
+    pub latency_us: Percentiles,
+    /// Extra top-level keys (e.g. per-link staleness, connection reports).
+    pub extra: Map<String, Value>,
+}
+
+/// Build the summary object: the plant's metrics (safety, tracking,
+/// observer, disturbance_observer, qp, ...) plus the run information.
+/// The metrics' `series` (figure data) is left out.
+///
+/// DESIGN.md lists both a tick count `ticks` and an object `ticks` with
+/// `missed` and `latency_us`; JSON cannot hold both, so `ticks` is the object
+/// and carries the count as `ticks.count`.
+pub fn summary<M: Serialize>(metrics: &M, info: &RunInfo<'_>) -> Result<Value> {
+    let mut root = match serde_json::to_value(metrics).context("serialising run metrics")? {
+        Value::Object(m) => m,
+        other => {
+            let mut m = Map::new();
+            m.insert("metrics".into(), other);
+            m
+        }
+    };
+    root.remove("series");
+    let s = info.scenario;
+    let completed = info.ending == Ending::Completed;
+    let mut head = Map::new();
+    head.insert("scenario".into(), json!(s.name));
+    head.insert("mode".into(), json!(info.mode));
+    head.insert("agents".into(), json!(s.n_followers()));
+    head.insert("dt".into(), json!(s.dt));
+    head.insert("t_end".into(), json!(info.ticks_done as f64 * s.dt));
+    head.insert("wall_s".into(), json!(info.wall_s));
+    head.insert("complete".into(), json!(completed));
+    head.insert("ending".into(), json!(info.ending.as_str()));
+    if let Ending::ChildFailed(why) = &info.ending {
+        head.insert("failure".into(), json!(why));
+    }
+    head.insert(
+        "processes".into(),
+        json!({ "plant": info.plant_pid, "agents": info.agent_pids }),
+    );
+    head.insert(
+        "ticks".into(),
+        json!({
+            "count": info.ticks_done,
+            "planned": s.ticks(),
+            "missed": info.missed_ticks,
+            "latency_us": info.latency_us,
+        }),
+    );
+    if !root.contains_key("faults") {
+        head.insert("faults".into(), json!([]));
+    }
+    for (k, v) in info.extra.iter() {
+        head.insert(k.clone(), v.clone());
+    }
+    // Run information first, then the metrics, for a readable file.
+    for (k, v) in root {
+        head.entry(k).or_insert(v);
+    }
+    Ok(Value::Object(head))
+}
+
+/// Write `summary.json` into `dir`.
+pub fn write_summary(dir: &Path, summary: &Value) -> Result<()> {
+    let path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(summary).context("serialising summary")?;
+    std::fs::write(&path, text + "\n").with_context(|| format!("writing {}", path.display()))
+}
+
+fn num(v: &Value, path: &[&str]) -> Option<f64> {
+    let mut cur = v;
+    for p in path {
+        cur = cur.get(*p)?;
+    }
+    cur.as_f64()
+}
+
+fn secs(v: Option<f64>) -> String {
+    match v {
+        Some(s) => format!("{s:.2} s"),
+        None => "never".into(),
+    }
+}
+
+/// A few lines for the terminal.
+pub fn human(summary: &Value, dir: &Path) -> String {
+    let mut out = String::new();
+    let g = |p: &[&str]| num(summary, p);
+    out.push_str(&format!(
+        "{} ({}): {} of {} ticks in {:.2} s wall, {}\n",
+        summary["scenario"].as_str().unwrap_or("?"),
+        summary["mode"].as_str().unwrap_or("?"),
+        summary["ticks"]["count"],
+        summary["ticks"]["planned"],
+        g(&["wall_s"]).unwrap_or(f64::NAN),
+        summary["ending"].as_str().unwrap_or("?"),
+    ));
+    let min_h = g(&["safety", "min_h"]);
+    out.push_str(&format!(
+        "  safety:    min h = {}  violations = {}  min inter-agent distance = {}\n",
+        min_h.map_or("n/a".into(), |h| format!("{h:.3} m²")),
+        summary["safety"]["violations"],
+        g(&["safety", "min_inter_agent_distance"]).map_or("n/a".into(), |d| format!("{d:.3} m")),
+    ));
+    out.push_str(&format!(
+        "  tracking:  settles {}  final error {:.4} m  max error {:.3} m\n",
+        secs(g(&["tracking", "settle_time_s"])),
+        g(&["tracking", "final_error_m"]).unwrap_or(f64::NAN),
+        g(&["tracking", "max_error_m"]).unwrap_or(f64::NAN),
+    ));
+    out.push_str(&format!(
+        "  observers: leader observer settles {}  disturbance observer settles {}\n",
+        secs(g(&["observer", "settle_time_s"])),
+        secs(g(&["disturbance_observer", "settle_time_s"])),
+    ));
+    out.push_str(&format!(
+        "  qp:        {} solves, {} infeasible, p50 {:.1} µs, p99 {:.1} µs\n",
+        summary["qp"]["solves"],
+        summary["qp"]["infeasible"],
+        g(&["qp", "solve_us_p50"]).unwrap_or(0.0),
+        g(&["qp", "solve_us_p99"]).unwrap_or(0.0),
+    ));
+    if summary["mode"] != "in-process" {
+        out.push_str(&format!(
+            "  ticks:     missed {}  round trip p50 {:.1} µs  p99 {:.1} µs  p99.9 {:.1} µs\n",
+            summary["ticks"]["missed"],
+            g(&["ticks", "latency_us", "p50"]).unwrap_or(0.0),
+            g(&["ticks", "latency_us", "p99"]).unwrap_or(0.0),
+            g(&["ticks", "latency_us", "p999"]).unwrap_or(0.0),
+        ));
+    }
+    out.push_str(&format!("  wrote {}\n", dir.display()));
+    out
+}

@@ -1,0 +1,76 @@
+//! safeswarm scenario files.
+//!
+//! A scenario is one TOML file describing a whole experiment (followers,
+//! leader, graph, obstacles, disturbance, all gains, safety filter, timing).
+//! [`load`] reads and validates it and returns the resolved [`Scenario`];
+//! every error names the file, line, column and field.
+
+//!
+//! The file format is documented in `scenario/FORMAT.md` (and in the
+//! source of the private `file` module).
+
+mod file;
+mod locate;
+pub mod model;
+
+pub use file::{
+    leader_accel_bound, DEFAULT_CONTROL, DEFAULT_DAMPING, DEFAULT_DELTA2, DEFAULT_DO,
+    DEFAULT_FOLLOWER_RADIUS, DEFAULT_LAMBDA, DEFAULT_MASS, DEFAULT_OBSERVER, DEFAULT_RUNTIME,
+    DEFAULT_SLACK_WEIGHT, DEFAULT_U_MAX, MAX_RANDOM_TERMS_PER_AXIS,
+};
+pub use model::*;
+
+/// Most followers a scenario may have (capacity of the IPC messages and
+/// services; `ipc-types` sizes its arrays with this).
+pub const MAX_FOLLOWERS: usize = 64;
+/// Most obstacles a scenario may have (capacity of the world message).
+pub const MAX_OBSTACLES: usize = 64;
+
+use std::path::Path;
+
+/// Why a scenario could not be loaded. `Display` reads
+/// `FILE:LINE:COL: FIELD: MESSAGE` (line and column 1-based).
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Malformed TOML, unknown key, wrong type.
+    #[error("{file}:{line}:{column}: {field}: {message}")]
+    Syntax {
+        file: String,
+        line: usize,
+        column: usize,
+        field: String,
+        message: String,
+    },
+    /// Well-formed but violates a requirement (paper lemma, geometry, ...).
+    #[error("{file}:{line}:{column}: {field}: {message}")]
+    Invalid {
+        file: String,
+        line: usize,
+        column: usize,
+        field: String,
+        message: String,
+    },
+}
+
+/// Read, parse and validate the scenario file at `path`.
+pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        file: path.display().to_string(),
+        source,
+    })?;
+    parse(&text, &path.display().to_string())
+}
+
+/// Parse and validate scenario text; `origin` names the file in errors.
+pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
+    file::parse(text, origin)
+}
+
+#[cfg(test)]
+mod tests;
