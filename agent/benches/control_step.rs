@@ -1,1 +1,157 @@
-fn main() {}
+//! One `Controller::step` on the paper setup (Section 5), (a) far from every
+//! obstacle (the QP is skipped), (b) close to obstacle 1 and heading into it
+//! (the QP must solve), and (c) the bare safety-filter QP of case (b).
+
+use agent::ecbf::{robust_rows, Poles, Sphere};
+use agent::fixtures::paper_scenario;
+use agent::qp::SafetyFilter;
+use agent::{
+    AgentInput, Controller, LeaderView, NeighbourEstimate, ObstacleView, PeerView, QpStatus, V3,
+};
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use std::hint::black_box;
+
+fn obstacles(sc: &scenario::Scenario) -> Vec<ObstacleView> {
+    sc.obstacles
+        .iter()
+        .enumerate()
+        .map(|(id, o)| ObstacleView {
+            id,
+            p: V3::new(o.position[0][0], o.position[1][0], o.position[2][0]),
+            v: V3::new(
+                o.position[0].get(1).copied().unwrap_or(0.0),
+                o.position[1].get(1).copied().unwrap_or(0.0),
+                o.position[2].get(1).copied().unwrap_or(0.0),
+            ),
+            a: V3::zeros(),
+            radius: o.radius,
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let sc = paper_scenario();
+    let obs = obstacles(&sc);
+    let peers: Vec<PeerView> = sc
+        .followers
+        .iter()
+        .enumerate()
+        .map(|(id, f)| PeerView {
+            id,
+            p: V3::from(f.p0),
+            v: V3::from(f.v0),
+        })
+        .collect();
+    let leader = Some(LeaderView {
+        p: V3::new(35.0, 60.0, 0.0),
+        v: V3::new(0.0, 1.5, 0.5),
+    });
+    let nbs = [NeighbourEstimate {
+        id: 2,
+        chi: V3::new(35.0, 60.0, 0.0),
+        zeta: V3::new(0.0, 1.5, 0.5),
+    }];
+
+    // (a) follower 1 (index 0) at its initial state, 28 m from obstacle 1.
+    let p_far = V3::from(sc.followers[0].p0);
+    let v_far = V3::from(sc.followers[0].v0);
+    let far = |tick: u64| AgentInput {
+        tick,
+        t: tick as f64 * sc.dt,
+        p: p_far,
+        v: v_far,
+        leader,
+        neighbours: &nbs,
+        obstacles: &obs,
+        peers: &peers,
+    };
+    let mut warm = Controller::new(&sc, 0);
+    warm.step(&far(0));
+    let out = warm.clone().step(&far(1));
+    assert_eq!(out.qp.status, QpStatus::Skipped, "case (a) must not need the QP");
+    c.bench_function("control_step/no_barrier", |b| {
+        b.iter_batched_ref(
+            || warm.clone(),
+            |ctrl| black_box(ctrl.step(black_box(&far(1)))),
+            BatchSize::SmallInput,
+        )
+    });
+
+    // (b) 6 m from the centre of obstacle 1 (d = 5), flying into it at 4 m/s,
+    // with the leader estimate behind the obstacle.
+    let ob1 = obs[0].p;
+    let p_near = ob1 + V3::new(-6.0, 0.0, 0.0);
+    let v_near = V3::new(4.0, 0.0, 0.0);
+    let target = ob1 + V3::new(10.0, 0.5, 0.0);
+    let nbs_near = [NeighbourEstimate {
+        id: 2,
+        chi: target,
+        zeta: V3::new(2.0, 0.0, 0.0),
+    }];
+    let near = |tick: u64| AgentInput {
+        tick,
+        t: tick as f64 * sc.dt,
+        p: p_near,
+        v: v_near,
+        leader: Some(LeaderView {
+            p: target,
+            v: V3::new(2.0, 0.0, 0.0),
+        }),
+        neighbours: &nbs_near,
+        obstacles: &obs,
+        peers: &peers,
+    };
+    // The controller starts with χ(0) = target (OwnPosition init with
+    // p_1(0) = target + p_1^*), so u_n drives it towards the target, through
+    // the obstacle.
+    let mut sc_near = sc.clone();
+    sc_near.followers[0].p0 = (target + V3::from(sc.followers[0].offset)).into();
+    sc_near.followers[0].v0 = v_near.into();
+    let mut warm = Controller::new(&sc_near, 0);
+    warm.step(&near(0));
+    let out = warm.clone().step(&near(1));
+    assert_eq!(out.qp.status, QpStatus::Solved, "case (b) must solve the QP: {out:?}");
+    c.bench_function("control_step/active_barrier", |b| {
+        b.iter_batched_ref(
+            || warm.clone(),
+            |ctrl| black_box(ctrl.step(black_box(&near(1)))),
+            BatchSize::SmallInput,
+        )
+    });
+
+    // (c) the bare QP of case (b): 12 rows (6 obstacles), u_n from (b).
+    let gamma = V3::from(sc.followers[0].gamma_diag());
+    let poles = Poles {
+        lambda1: sc.safety.lambda1,
+        lambda2: sc.safety.lambda2,
+    };
+    let rows: Vec<_> = obs
+        .iter()
+        .flat_map(|o| {
+            let s = Sphere {
+                p: o.p,
+                v: o.v,
+                a: o.a,
+                radius: o.radius,
+            };
+            robust_rows(
+                &p_near,
+                &v_near,
+                &gamma,
+                &s,
+                poles,
+                sc.safety.delta1,
+                sc.safety.delta2,
+            )
+        })
+        .collect();
+    let mut filter = SafetyFilter::new(V3::from(sc.safety.u_max), sc.safety.slack_weight);
+    let u_n = out.u_nominal;
+    assert_eq!(filter.filter(&u_n, &rows).report.status, QpStatus::Solved);
+    c.bench_function("qp/solve_12_rows", |b| {
+        b.iter(|| black_box(filter.filter(black_box(&u_n), black_box(&rows))))
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

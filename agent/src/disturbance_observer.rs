@@ -65,6 +65,12 @@ impl DisturbanceObserver {
         self.wp
     }
 
+    /// Drop the stored velocity sample (after a skipped tick): the next call
+    /// only stores its sample, as on the first tick; Θ̂ and ℘ are kept.
+    pub fn forget_sample(&mut self) {
+        self.prev_v = None;
+    }
+
     /// One tick: `v` is v_k, `u_prev` the input held over [t_{k−1}, t_k].
     /// Returns Θ̂_k. Non-finite results are not applied (state kept).
     pub fn step(&mut self, v: V3, u_prev: V3, dt: f64) -> V3 {

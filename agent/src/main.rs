@@ -1,1 +1,549 @@
-fn main() {}
+//! The `agent` process: one follower's controller in a multi-process run.
+//!
+//! Started by `orchestrator up` with a [`ipc_types::LaunchConfig`] on stdin.
+//! The communication graph is the wiring: the agent subscribes to the world,
+//! to the leader service only if it has a leader edge (a_i0 = 1), and to
+//! exactly its graph neighbours' estimate services; it publishes its own
+//! estimate (χ_i, ς_i) and its command.
+//!
+//! On world tick k it builds the controller input exactly as the in-process
+//! reference does (`orchestrator::inprocess`): own p, v from the world; the
+//! leader of tick k if linked; each neighbour's estimate of tick k−1 (sorted
+//! by id; a neighbour whose newest estimate is older than
+//! `runtime.neighbour_stale_ticks` ticks is left out); every obstacle (id =
+//! index) and, with follower avoidance, every other follower (the controller
+//! applies the sensing radius itself). It then publishes its estimate, then its command
+//! (the plant only publishes tick k+1 after every command of tick k, so in
+//! lockstep each neighbour's tick-k estimate is already delivered when tick
+//! k+1 arrives: the run is deterministic).
+
+use std::collections::VecDeque;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use agent::{AgentInput, Controller, LeaderView, NeighbourEstimate, ObstacleView, PeerView, QpStatus, V3};
+use anyhow::{bail, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use ipc_types::child::{self, EventWriter, Liveness, StopCause};
+use ipc_types::wait::{Backoff, WaitPolicy};
+use ipc_types::{
+    agent_node_name, control, services, status, AgentConnections, AgentEvent, CommandMsg,
+    ControlMsg, EstimateMsg, LaunchConfig, LeaderMsg, LinkStaleness, Percentiles, QpCode, Role,
+    ServiceNames, StatusMsg, WorldMsg, MAX_FOLLOWERS,
+};
+use scenario::Mode;
+
+fn main() -> ExitCode {
+    let (cfg, mut events) = match child::start() {
+        Ok(x) => x,
+        Err(e) => {
+            child::log("agent", &format!("cannot start: {e}"));
+            return ExitCode::from(2);
+        }
+    };
+    let index = match cfg.role {
+        Role::Agent(i) => i as usize,
+        Role::Plant => usize::MAX,
+    };
+    match run(&cfg, &mut events) {
+        Ok(Exit::Clean) => ExitCode::SUCCESS,
+        Ok(Exit::PlantGone) => {
+            child::log(&agent_node_name(index), "the plant is gone: exiting");
+            ExitCode::from(3)
+        }
+        Ok(Exit::OrchestratorGone) => ExitCode::from(4),
+        Err(e) => {
+            let message = format!("{e:#}");
+            child::log(&agent_node_name(index), &message);
+            events.send(&AgentEvent::Error {
+                agent: index,
+                message,
+            });
+            ExitCode::from(1)
+        }
+    }
+}
+
+enum Exit {
+    Clean,
+    PlantGone,
+    OrchestratorGone,
+}
+
+fn exit_of(c: StopCause) -> Exit {
+    match c {
+        StopCause::PlantGone => Exit::PlantGone,
+        StopCause::OrchestratorGone => Exit::OrchestratorGone,
+        StopCause::Requested | StopCause::Signal => Exit::Clean,
+    }
+}
+
+fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("iceoryx2 {what}: {e:?}")
+}
+
+/// One neighbour's estimate service and the samples received but not yet due.
+struct Neighbour {
+    id: usize,
+    svc: services::PubSub<EstimateMsg>,
+    sub: Subscriber<ipc::Service, EstimateMsg, ()>,
+    /// Received estimates, oldest first.
+    pending: VecDeque<EstimateMsg>,
+    link: LinkStaleness,
+}
+
+struct Ports {
+    world_svc: services::PubSub<WorldMsg>,
+    world: Subscriber<ipc::Service, WorldMsg, ()>,
+    control: Subscriber<ipc::Service, ControlMsg, ()>,
+    leader: Option<(services::PubSub<LeaderMsg>, Subscriber<ipc::Service, LeaderMsg, ()>)>,
+    neighbours: Vec<Neighbour>,
+    estimate_svc: services::PubSub<EstimateMsg>,
+    estimate: Publisher<ipc::Service, EstimateMsg, ()>,
+    command_svc: services::PubSub<CommandMsg>,
+    command: Publisher<ipc::Service, CommandMsg, ()>,
+    status_svc: services::PubSub<StatusMsg>,
+    status: Publisher<ipc::Service, StatusMsg, ()>,
+    wake: Option<Listener<ipc::Service>>,
+    report: AgentConnections,
+}
+
+fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result<Ports> {
+    let sc = &cfg.scenario;
+    let names = ServiceNames::new(&cfg.run.run_id);
+    let me = agent_node_name(i);
+    let port = PortName::new(&me).map_err(|e| port_err("port name", e))?;
+    let mut subscribed = Vec::new();
+    let mut published = Vec::new();
+
+    let world_svc = services::world(node, &names)?;
+    let world = world_svc
+        .subscriber_builder()
+        .name(&port)
+        .create()
+        .map_err(|e| port_err(&names.world(), e))?;
+    subscribed.push(names.world());
+    let control_svc = services::control(node, &names)?;
+    let control = control_svc
+        .subscriber_builder()
+        .name(&port)
+        .create()
+        .map_err(|e| port_err(&names.control(), e))?;
+    subscribed.push(names.control());
+    // The leader service is opened only with a leader edge (a_i0 = 1).
+    let leader = if sc.graph.has_leader_edge(i) {
+        let svc = services::leader(node, &names)?;
+        let sub = svc
+            .subscriber_builder()
+            .name(&port)
+            .create()
+            .map_err(|e| port_err(&names.leader(), e))?;
+        subscribed.push(names.leader());
+        Some((svc, sub))
+    } else {
+        None
+    };
+    // Exactly the graph neighbours' estimates.
+    let mut neighbours = Vec::new();
+    for j in sc.graph.neighbours(i) {
+        let svc = services::estimate(node, &names, j)?;
+        let sub = svc
+            .subscriber_builder()
+            .name(&port)
+            .create()
+            .map_err(|e| port_err(&names.estimate(j), e))?;
+        subscribed.push(names.estimate(j));
+        neighbours.push(Neighbour {
+            id: j,
+            svc,
+            sub,
+            pending: VecDeque::with_capacity(8),
+            link: LinkStaleness {
+                from: j,
+                to: i,
+                ..Default::default()
+            },
+        });
+    }
+    let estimate_svc = services::estimate(node, &names, i)?;
+    let estimate = estimate_svc
+        .publisher_builder()
+        .name(&port)
+        .create()
+        .map_err(|e| port_err(&names.estimate(i), e))?;
+    published.push(names.estimate(i));
+    let command_svc = services::command(node, &names, i)?;
+    let command = command_svc
+        .publisher_builder()
+        .name(&port)
+        .create()
+        .map_err(|e| port_err(&names.command(i), e))?;
+    published.push(names.command(i));
+    let status_svc = services::status(node, &names)?;
+    let status = status_svc
+        .publisher_builder()
+        .name(&port)
+        .create()
+        .map_err(|e| port_err(&names.status(), e))?;
+    published.push(names.status());
+    let wake = if cfg.mode == Mode::Realtime {
+        let svc = services::wake(node, &names)?;
+        let l = svc
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(&names.wake(), e))?;
+        subscribed.push(names.wake());
+        Some(l)
+    } else {
+        None
+    };
+    let report = AgentConnections {
+        agent: i,
+        pid: std::process::id(),
+        world: true,
+        leader: leader.is_some(),
+        neighbour_estimates: neighbours.iter().map(|n| n.id).collect(),
+        subscribed,
+        published,
+    };
+    Ok(Ports {
+        world_svc,
+        world,
+        control,
+        leader,
+        neighbours,
+        estimate_svc,
+        estimate,
+        command_svc,
+        command,
+        status_svc,
+        status,
+        wake,
+        report,
+    })
+}
+
+/// Every port sees its peers (publishers we read from exist, subscribers we
+/// write to exist).
+fn connected(p: &Ports, degree: usize) -> bool {
+    p.world_svc.dynamic_config().number_of_publishers() >= 1
+        && p
+            .leader
+            .as_ref()
+            .is_none_or(|(s, _)| s.dynamic_config().number_of_publishers() >= 1)
+        && p
+            .neighbours
+            .iter()
+            .all(|n| n.svc.dynamic_config().number_of_publishers() >= 1)
+        && p.estimate_svc.dynamic_config().number_of_subscribers() >= degree
+        && p.command_svc.dynamic_config().number_of_subscribers() >= 1
+        && p.status_svc.dynamic_config().number_of_subscribers() >= 1
+}
+
+fn ready_msg(p: &Ports, i: usize) -> StatusMsg {
+    let mut s = StatusMsg {
+        kind: status::READY,
+        agent: i as u32,
+        pid: std::process::id(),
+        leader: p.leader.is_some() as u32,
+        n_neighbours: p.neighbours.len().min(MAX_FOLLOWERS) as u32,
+        ..Default::default()
+    };
+    for (dst, n) in s.neighbours.iter_mut().zip(&p.neighbours) {
+        *dst = n.id as u32;
+    }
+    s
+}
+
+/// Newest world sample, if any (older ones are dropped: realtime lag).
+fn newest_world(p: &Ports, buf: &mut WorldMsg) -> Result<bool> {
+    let mut got = false;
+    while let Some(s) = p.world.receive().map_err(|e| port_err("world receive", e))? {
+        *buf = *s;
+        got = true;
+    }
+    Ok(got)
+}
+
+fn stop_received(p: &Ports) -> Result<bool> {
+    let mut stop = false;
+    while let Some(s) = p.control.receive().map_err(|e| port_err("control receive", e))? {
+        stop |= s.kind == control::STOP;
+    }
+    Ok(stop)
+}
+
+fn percentiles_us(mut v: Vec<u64>) -> Percentiles {
+    if v.is_empty() {
+        return Percentiles::default();
+    }
+    v.sort_unstable();
+    let q = |x: f64| v[((v.len() - 1) as f64 * x).round() as usize] as f64 / 1000.0;
+    Percentiles {
+        count: v.len() as u64,
+        mean: v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64 / 1000.0,
+        p50: q(0.5),
+        p90: q(0.9),
+        p99: q(0.99),
+        p999: q(0.999),
+        max: *v.last().unwrap_or(&0) as f64 / 1000.0,
+    }
+}
+
+fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
+    let Role::Agent(i) = cfg.role else {
+        bail!("launched as {:?}, expected an agent role", cfg.role);
+    };
+    let i = i as usize;
+    let sc = &cfg.scenario;
+    let n = sc.n_followers();
+    if i >= n || n > MAX_FOLLOWERS {
+        bail!("agent index {i} with {n} followers (at most {MAX_FOLLOWERS})");
+    }
+    let me = agent_node_name(i);
+    let iox = cfg.run.iox_config()?;
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(&me).map_err(|e| port_err("node name", e))?)
+        .config(&iox)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| port_err("node", e))?;
+    let mut ports = open_ports(&node, cfg, i)?;
+    let mut controller = Controller::new(sc, i);
+    let mut live = Liveness::new(cfg);
+    let degree = ports.neighbours.len();
+
+    // ---- connect, announce, wait for tick 0 -----------------------------------
+    let mut world = WorldMsg::default();
+    let mut announced = false;
+    let mut last_ready: Option<Instant> = None;
+    let mut backoff = Backoff::new(WaitPolicy::SETUP);
+    let setup_timeout = Duration::from_secs(60);
+    loop {
+        if newest_world(&ports, &mut world)? {
+            break;
+        }
+        if stop_received(&ports)? {
+            return Ok(Exit::Clean);
+        }
+        if let Err(c) = live.check() {
+            return Ok(exit_of(c));
+        }
+        if connected(&ports, degree) {
+            if !announced {
+                let _ = ports.estimate.update_connections();
+                let _ = ports.command.update_connections();
+                events.send(&AgentEvent::Connected(ports.report.clone()));
+                announced = true;
+            }
+            // Repeated until tick 0 arrives (the plant ignores duplicates).
+            if last_ready.is_none_or(|t| t.elapsed() > Duration::from_millis(20)) {
+                let _ = ports.status.send_copy(ready_msg(&ports, i));
+                last_ready = Some(Instant::now());
+            }
+        }
+        if backoff.elapsed() > setup_timeout {
+            bail!("no world tick 0 after {} s (connected: {announced})", setup_timeout.as_secs());
+        }
+        backoff.idle_sleep();
+    }
+
+    // ---- tick loop ---------------------------------------------------------------
+    let neighbour_stale = u64::from(sc.runtime.neighbour_stale_ticks);
+    let avoidance = sc.safety.follower_avoidance;
+    let policy = match cfg.mode {
+        Mode::Lockstep => WaitPolicy::LOCKSTEP,
+        Mode::Realtime => WaitPolicy::REALTIME_AGENT,
+    };
+    let mut nb_buf: Vec<NeighbourEstimate> = Vec::with_capacity(degree);
+    let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(world.obstacles().len());
+    let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
+    let mut leader_latest: Option<LeaderMsg> = None;
+    let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
+    let mut ticks = 0u64;
+    let mut last_tick: Option<u64> = None;
+    let exit = 'ticks: loop {
+        let k = world.tick;
+        if last_tick.is_some_and(|l| k <= l) {
+            bail!("world tick {k} after tick {last_tick:?}");
+        }
+        last_tick = Some(k);
+        let started = Instant::now();
+
+        // Leader of tick k (published before the world), only with a leader edge.
+        let leader = match &ports.leader {
+            Some((_, sub)) => {
+                while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
+                    if s.tick <= k {
+                        leader_latest = Some(*s);
+                    }
+                }
+                leader_latest.map(|l| LeaderView {
+                    p: V3::from(l.p),
+                    v: V3::from(l.v),
+                })
+            }
+            None => None,
+        };
+
+        // Neighbours' estimates of tick k-1 (sorted by id: graph.neighbours is).
+        nb_buf.clear();
+        for nb in &mut ports.neighbours {
+            while let Some(s) = nb.sub.receive().map_err(|e| port_err("estimate receive", e))? {
+                if nb.pending.len() == nb.pending.capacity() {
+                    nb.pending.pop_front();
+                }
+                nb.pending.push_back(*s);
+            }
+            if k == 0 {
+                continue;
+            }
+            // Newest estimate with tick ≤ k-1; keep newer ones for later ticks.
+            let due = k - 1;
+            let mut chosen: Option<EstimateMsg> = None;
+            while nb.pending.front().is_some_and(|e| e.tick <= due) {
+                chosen = nb.pending.pop_front();
+            }
+            match chosen {
+                Some(e) if due - e.tick <= neighbour_stale => {
+                    let age = due - e.tick;
+                    if age > 0 {
+                        nb.link.stale_ticks += 1;
+                    }
+                    nb.link.max_age_ticks = nb.link.max_age_ticks.max(age);
+                    // Keep it: it stays the newest until a fresher one arrives.
+                    nb.pending.push_front(e);
+                    nb_buf.push(NeighbourEstimate {
+                        id: nb.id,
+                        chi: V3::from(e.chi),
+                        zeta: V3::from(e.zeta),
+                    });
+                }
+                Some(e) => {
+                    nb.link.missing_ticks += 1;
+                    nb.link.max_age_ticks = nb.link.max_age_ticks.max(due - e.tick);
+                    nb.pending.push_front(e);
+                }
+                None => nb.link.missing_ticks += 1,
+            }
+        }
+
+        let me_state = match world.followers().get(i) {
+            Some(s) => *s,
+            None => bail!("world of tick {k} has {} followers", world.n_followers),
+        };
+        let p = V3::from(me_state.p);
+        let v = V3::from(me_state.v);
+        all_obstacles.clear();
+        all_obstacles.extend(world.obstacles().iter().enumerate().map(|(id, o)| ObstacleView {
+            id,
+            p: V3::from(o.p),
+            v: V3::from(o.v),
+            a: V3::from(o.a),
+            radius: o.radius,
+        }));
+        // Every obstacle and peer: the controller applies the sensing radius
+        // itself (exactly like orchestrator::inprocess).
+        all_peers.clear();
+        if avoidance {
+            all_peers.extend(
+                world
+                    .followers()
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .map(|(id, f)| PeerView {
+                        id,
+                        p: V3::from(f.p),
+                        v: V3::from(f.v),
+                    }),
+            );
+        }
+        let input = AgentInput {
+            tick: k,
+            t: world.t,
+            p,
+            v,
+            leader,
+            neighbours: &nb_buf,
+            obstacles: &all_obstacles,
+            peers: &all_peers,
+        };
+        let out = controller.step(&input);
+
+        // Estimate first, then the command (the plant's tick k+1 then implies
+        // this estimate is delivered).
+        ports
+            .estimate
+            .send_copy(EstimateMsg {
+                tick: k,
+                agent: i as u32,
+                _reserved: 0,
+                chi: out.chi.into(),
+                zeta: out.zeta.into(),
+            })
+            .map_err(|e| port_err("estimate send", e))?;
+        let elapsed = started.elapsed().as_nanos() as u64;
+        let qp_status = match out.qp.status {
+            QpStatus::Disabled => QpCode::Disabled,
+            QpStatus::Skipped => QpCode::Skipped,
+            QpStatus::Solved => QpCode::Solved,
+            QpStatus::Relaxed => QpCode::Relaxed,
+            QpStatus::Failed => QpCode::Failed,
+        };
+        ports
+            .command
+            .send_copy(CommandMsg {
+                tick: k,
+                agent: i as u32,
+                qp_status: qp_status as u32,
+                u: out.u.into(),
+                u_nominal: out.u_nominal.into(),
+                chi: out.chi.into(),
+                zeta: out.zeta.into(),
+                theta_hat: out.theta_hat.into(),
+                solve_us: out.qp.solve_us,
+                active_rows: out.qp.active_rows,
+                rows: out.qp.rows,
+                step_ns: elapsed,
+            })
+            .map_err(|e| port_err("command send", e))?;
+        if step_ns.len() < step_ns.capacity() {
+            step_ns.push(elapsed);
+        }
+        ticks += 1;
+
+        // Wait for the next world.
+        let mut backoff = Backoff::new(policy);
+        loop {
+            if newest_world(&ports, &mut world)? {
+                break;
+            }
+            if backoff.polls() % 16 == 15 && stop_received(&ports)? {
+                break 'ticks Exit::Clean;
+            }
+            if let Err(c) = live.check() {
+                break 'ticks exit_of(c);
+            }
+            match &ports.wake {
+                Some(l) => backoff.idle(|nap| {
+                    let _ = l.timed_wait(|_| {}, nap);
+                }),
+                None => backoff.idle_sleep(),
+            }
+        }
+    };
+    events.send(&AgentEvent::Done {
+        agent: i,
+        ticks,
+        links: ports.neighbours.iter().map(|n| n.link).collect(),
+        step_us: percentiles_us(step_ns),
+    });
+    drop(ports);
+    drop(node);
+    Ok(exit)
+}

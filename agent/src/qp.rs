@@ -7,7 +7,8 @@
 //! 1. Fast path: û = clamp(u_n, U). If û satisfies every row (tolerance 0) it
 //!    is the exact optimum (it is the projection of u_n onto U, and it is
 //!    feasible for the smaller set): status [`QpStatus::Skipped`], no solve.
-//! 2. Hard QP with clarabel: P = 2I, q = −2u_n; each row as `−g·u + s = −c`,
+//! 2. Rows implied by the box (satisfied by every u ∈ U) are dropped (exact:
+//!    the feasible set is unchanged). Hard QP with clarabel: P = 2I, q = −2u_n; each row as `−g·u + s = −c`,
 //!    the box as `±u_j + s = u_max_j`, s in the nonnegative cone. Accepted when
 //!    clarabel reports Solved/AlmostSolved, the result is finite and no row is
 //!    violated by more than 1e-6 relative ([`Row::scale`]): [`QpStatus::Solved`].
@@ -59,6 +60,8 @@ pub struct SafetyFilter {
     slack_weight: f64,
     settings: DefaultSettings<f64>,
     rows: Vec<Row>,
+    /// The rows passed to clarabel (those not implied by the box).
+    solve_rows: Vec<Row>,
     colptr: Vec<usize>,
     rowval: Vec<usize>,
     nzval: Vec<f64>,
@@ -91,6 +94,7 @@ impl SafetyFilter {
             },
             settings: settings(),
             rows: Vec::with_capacity(16),
+            solve_rows: Vec::with_capacity(16),
             colptr: Vec::with_capacity(8),
             rowval: Vec::with_capacity(64),
             nzval: Vec::with_capacity(64),
@@ -127,6 +131,17 @@ impl SafetyFilter {
         } else {
             clamped
         };
+
+        // Rows implied by the box (g·u ≥ c for every u ∈ U, i.e.
+        // −Σ_j |g_j| u_max_j ≥ c) can never be active: dropping them leaves the
+        // feasible set, hence the optimum, unchanged and shrinks the KKT system.
+        self.solve_rows.clear();
+        let umax = self.u_max;
+        self.solve_rows.extend(
+            self.rows
+                .iter()
+                .filter(|r| -r.g.abs().dot(&umax) < r.c),
+        );
 
         let t0 = Instant::now();
         let hard = self.solve(&un, false);
@@ -167,7 +182,7 @@ impl SafetyFilter {
     /// One clarabel solve; `relaxed` adds the slack σ. Returns the (box-clamped)
     /// u when clarabel reports Solved/AlmostSolved with a finite result.
     fn solve(&mut self, u_n: &V3, relaxed: bool) -> Option<V3> {
-        let nr = self.rows.len();
+        let nr = self.solve_rows.len();
         let n = if relaxed { 4 } else { 3 };
         // Constraint rows: [robust rows (nr)] [box: +u_j, −u_j for j=0..3] [σ ≥ 0]
         let m = nr + 6 + usize::from(relaxed);
@@ -177,7 +192,7 @@ impl SafetyFilter {
         self.b.clear();
         self.colptr.push(0);
         for j in 0..3 {
-            for (k, r) in self.rows.iter().enumerate() {
+            for (k, r) in self.solve_rows.iter().enumerate() {
                 self.rowval.push(k);
                 self.nzval.push(-r.g[j]);
             }
@@ -196,7 +211,7 @@ impl SafetyFilter {
             self.nzval.push(-1.0);
             self.colptr.push(self.rowval.len());
         }
-        for r in &self.rows {
+        for r in &self.solve_rows {
             self.b.push(-r.c);
         }
         for j in 0..3 {

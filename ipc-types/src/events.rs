@@ -34,15 +34,14 @@ pub struct AgentConnections {
     pub neighbour_estimates: Vec<usize>,
 }
 
-/// One service as iceoryx2's own dynamic configuration lists it at tick 0
-/// (collected by the plant): which nodes opened it and which ports exist.
-/// Node and port names are the process roles (`plant`, `agent-3`).
+/// One service as iceoryx2's own service listing shows it just before tick 0
+/// (collected by the plant with `ipc::Service::list`): the nodes that have
+/// it open. Node names are the process roles (`plant`, `agent-3`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ServiceWiring {
     pub service: String,
+    /// Sorted node names.
     pub nodes: Vec<String>,
-    pub publishers: Vec<String>,
-    pub subscribers: Vec<String>,
 }
 
 /// Per directed link j → i (agent i reading agent j's estimate).

@@ -1,1 +1,41 @@
-//! placeholder
+//! What every safeswarm process shares: the zero-copy messages
+//! ([`messages`]), the service naming scheme and service settings
+//! ([`services`]), the launch configuration each child receives and the
+//! per-run iceoryx2 isolation ([`launch`]), the reports children send to the
+//! orchestrator ([`events`]), the waiting strategy ([`wait`]) and child
+//! process plumbing ([`child`]).
+
+pub mod child;
+pub mod events;
+pub mod launch;
+pub mod messages;
+pub mod services;
+pub mod wait;
+
+pub use events::*;
+pub use launch::{LaunchConfig, Role, RunIds, PROTOCOL_VERSION};
+pub use messages::*;
+pub use services::ServiceNames;
+
+/// Node name of the plant process.
+pub const PLANT_NODE: &str = "plant";
+
+/// Node name (and port name) of agent `i`'s process.
+pub fn agent_node_name(i: usize) -> String {
+    format!("agent-{i}")
+}
+
+/// Errors of the IPC layer.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("invalid iceoryx2 name {name:?}: {message}")]
+    Name { name: String, message: String },
+    #[error("iceoryx2 service {name}: {message}")]
+    Service { name: String, message: String },
+    #[error("iceoryx2 port on {name}: {message}")]
+    Port { name: String, message: String },
+    #[error("iceoryx2 configuration: {message}")]
+    Config { message: String },
+    #[error("launch configuration: {0}")]
+    Launch(String),
+}

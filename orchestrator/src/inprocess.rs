@@ -105,7 +105,6 @@ pub fn run(
     let neighbours: Vec<Vec<usize>> = (0..n).map(|i| scenario.graph.neighbours(i)).collect();
     let leader_edge: Vec<bool> = (0..n).map(|i| scenario.graph.has_leader_edge(i)).collect();
     let avoidance = scenario.safety.follower_avoidance;
-    let sensing = scenario.safety.sensing_radius;
 
     // Estimates published at tick k-1 (None before anything was published).
     let mut published: Vec<Option<(V3, V3)>> = vec![None; n];
@@ -135,9 +134,9 @@ pub fn run(
                     nb_buf.push(NeighbourEstimate { id: j, chi, zeta });
                 }
             }
-            let obstacles = agent::sensing::obstacles_within(me.p, &all_obstacles, sensing);
+            // The controller applies the sensing radius itself.
             let peers = if avoidance {
-                agent::sensing::peers_within(me.p, &peer_views(&world, i), sensing)
+                peer_views(&world, i)
             } else {
                 Vec::new()
             };
@@ -148,7 +147,7 @@ pub fn run(
                 v: me.v,
                 leader: leader_edge[i].then_some(leader),
                 neighbours: &nb_buf,
-                obstacles: &obstacles,
+                obstacles: &all_obstacles,
                 peers: &peers,
             };
             let out = controllers[i].step(&input);

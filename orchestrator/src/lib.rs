@@ -6,5 +6,6 @@
 
 pub mod figures;
 pub mod inprocess;
+pub mod multiproc;
 pub mod report;
 pub mod rundir;

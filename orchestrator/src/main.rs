@@ -47,6 +47,11 @@ enum Command {
         /// Run directory (default runs/<scenario>-<UTC timestamp>).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Override one value of the scenario file before validation, e.g.
+        /// `--set safety.enabled=false` or `--set followers[1].mass=1.2`
+        /// (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<scenario::Override>,
         /// Skip the PNG figures.
         #[arg(long)]
         no_figures: bool,
@@ -57,6 +62,9 @@ enum Command {
     /// Validate a scenario file and print what it describes.
     Check {
         scenario: PathBuf,
+        /// Override values as for `up`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<scenario::Override>,
     },
 }
 
@@ -73,8 +81,8 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Check { scenario } => {
-            let s = scenario::load(&scenario)?;
+        Command::Check { scenario, set } => {
+            let s = scenario::load_with(&scenario, &set)?;
             println!(
                 "{}: ok: {} followers, {} obstacles, {} ticks of {} s, leader edges {:?}",
                 scenario.display(),
@@ -92,10 +100,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             mode,
             duration,
             out,
+            set,
             no_figures,
             quiet,
         } => {
-            let mut s = scenario::load(&path)?;
+            let mut s = scenario::load_with(&path, &set)?;
             if let Some(d) = duration {
                 anyhow::ensure!(
                     d.is_finite() && d > 0.0,

@@ -14,6 +14,8 @@
 //! Followers are 0-based in code (`i`), 1-based in the paper, the CSV and
 //! the disturbance phase (`i + 1`).
 
+#![warn(missing_docs)]
+
 pub mod disturbance;
 pub mod dynamics;
 pub mod leader;
@@ -261,8 +263,7 @@ mod tests {
         let mut plant = Plant::new(&sc);
         let u = [V3::new(1.0, 0.0, -1.0), V3::new(0.0, 2.0, 0.0)];
         plant.step(&u);
-        for i in 0..2 {
-            let f = &sc.followers[i];
+        for (i, f) in sc.followers.iter().enumerate() {
             let s0 = FollowerState {
                 p: V3::from(f.p0),
                 v: V3::from(f.v0),

@@ -433,8 +433,8 @@ impl<W: Write> Recorder<W> {
         self.ticks_recorded += 1;
         let t = world.t;
         self.t_last = t;
-        let write_rows = world.tick % self.decimation == 0;
-        let sample = world.tick % self.series.stride == 0;
+        let write_rows = world.tick.is_multiple_of(self.decimation);
+        let sample = world.tick.is_multiple_of(self.series.stride);
         if sample {
             self.series.tick.push(world.tick);
             self.series.t.push(t);

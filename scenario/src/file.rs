@@ -340,7 +340,10 @@ impl<'de> Deserialize<'de> for ScalarOrVec3 {
             fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Self::Value, E> {
                 Ok(ScalarOrVec3([v as f64; 3]))
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Self::Value, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Self::Value, A::Error> {
                 let mut out = [0.0; 3];
                 for (i, slot) in out.iter_mut().enumerate() {
                     *slot = a
@@ -447,12 +450,14 @@ pub(crate) fn num(x: f64) -> String {
     }
     let mag = x.abs().log10().floor() as i32;
     if !(-4..6).contains(&mag) {
-        return format!("{x:.5e}")
-            .replace("0000e", "e")
-            .replace("000e", "e")
-            .replace("00e", "e")
-            .replace("0e", "e")
-            .replace(".e", "e");
+        let e = format!("{x:.5e}");
+        let (mantissa, exp) = e.split_once('e').unwrap_or((e.as_str(), "0"));
+        let mantissa = if mantissa.contains('.') {
+            mantissa.trim_end_matches('0').trim_end_matches('.')
+        } else {
+            mantissa
+        };
+        return format!("{mantissa}e{exp}");
     }
     let decimals = (5 - mag).max(0) as usize;
     let s = format!("{x:.decimals$}");
@@ -602,11 +607,17 @@ fn resolve(ctx: &Ctx<'_>, f: FileScenario) -> Result<Scenario, ScenarioError> {
     }
     let decimation = s.decimation.unwrap_or(1);
     if decimation < 1 {
-        return Err(ctx.invalid("scenario.decimation", "must be ≥ 1 (1 = record every tick); got 0"));
+        return Err(ctx.invalid(
+            "scenario.decimation",
+            "must be ≥ 1 (1 = record every tick); got 0",
+        ));
     }
     let substeps = s.substeps.unwrap_or(1);
     if substeps < 1 {
-        return Err(ctx.invalid("scenario.substeps", "must be ≥ 1 (RK4 steps per tick); got 0"));
+        return Err(ctx.invalid(
+            "scenario.substeps",
+            "must be ≥ 1 (RK4 steps per tick); got 0",
+        ));
     }
     let mode = match s.mode.unwrap_or(FileMode::Lockstep) {
         FileMode::Lockstep => Mode::Lockstep,
@@ -619,10 +630,7 @@ fn resolve(ctx: &Ctx<'_>, f: FileScenario) -> Result<Scenario, ScenarioError> {
 
     // [[followers]]
     if f.followers.is_empty() {
-        return Err(ctx.invalid_here(
-            "followers",
-            "at least one [[followers]] table is required",
-        ));
+        return Err(ctx.invalid_here("followers", "at least one [[followers]] table is required"));
     }
     if f.followers.len() > MAX_FOLLOWERS {
         return Err(ctx.invalid_here(
@@ -773,7 +781,10 @@ fn resolve(ctx: &Ctx<'_>, f: FileScenario) -> Result<Scenario, ScenarioError> {
     if !(dog.n1 > 0.0 && dog.n1 < 1.0) {
         return Err(ctx.invalid(
             "disturbance_observer.n1",
-            format!("must lie in (0, 1) (0 < n1 < 1 in (10)); got {}", num(dog.n1)),
+            format!(
+                "must lie in (0, 1) (0 < n1 < 1 in (10)); got {}",
+                num(dog.n1)
+            ),
         ));
     }
     if dog.n2 <= 1.0 {
@@ -901,7 +912,13 @@ fn kind_fields_check(
     Ok(())
 }
 
-fn require<T: Clone>(ctx: &Ctx<'_>, table: &str, name: &str, kind: &str, v: &Option<T>) -> Result<T, ScenarioError> {
+fn require<T: Clone>(
+    ctx: &Ctx<'_>,
+    table: &str,
+    name: &str,
+    kind: &str,
+    v: &Option<T>,
+) -> Result<T, ScenarioError> {
     v.clone().ok_or_else(|| {
         ctx.syntax(
             &format!("{table}.{name}"),
@@ -963,7 +980,10 @@ fn resolve_leader(ctx: &Ctx<'_>, l: &LeaderSection) -> Result<Leader, ScenarioEr
             if points.len() < 2 {
                 return Err(ctx.invalid(
                     "leader.points",
-                    format!("a waypoint path needs at least 2 points; got {}", points.len()),
+                    format!(
+                        "a waypoint path needs at least 2 points; got {}",
+                        points.len()
+                    ),
                 ));
             }
             if times.len() != points.len() {
@@ -1139,7 +1159,10 @@ fn resolve_graph(ctx: &Ctx<'_>, g: &GraphSection, n: usize) -> Result<Graph, Sce
     Ok(graph)
 }
 
-fn resolve_obstacles(ctx: &Ctx<'_>, obs: &[ObstacleSection]) -> Result<Vec<Obstacle>, ScenarioError> {
+fn resolve_obstacles(
+    ctx: &Ctx<'_>,
+    obs: &[ObstacleSection],
+) -> Result<Vec<Obstacle>, ScenarioError> {
     if obs.len() > MAX_OBSTACLES {
         return Err(ctx.invalid_here(
             &format!("obstacles[{MAX_OBSTACLES}]"),
@@ -1171,14 +1194,16 @@ fn resolve_obstacles(ctx: &Ctx<'_>, obs: &[ObstacleSection]) -> Result<Vec<Obsta
                     "give either `center` (static) or `position` (polynomial in t), not both",
                 ))
             }
-            (None, None) => {
-                return Err(ctx.syntax(
-                    &base,
-                    "missing key `center` (static obstacle) or `position` (per-axis polynomial in t)",
-                ))
-            }
+            (None, None) => return Err(ctx.syntax(
+                &base,
+                "missing key `center` (static obstacle) or `position` (per-axis polynomial in t)",
+            )),
         };
-        ctx.positive(&format!("{base}.radius"), o.radius, "safety distance d_ob in (32)")?;
+        ctx.positive(
+            &format!("{base}.radius"),
+            o.radius,
+            "safety distance d_ob in (32)",
+        )?;
         out.push(Obstacle {
             position,
             radius: o.radius,
@@ -1240,7 +1265,7 @@ fn resolve_disturbance(
             let per_axis = require(ctx, "disturbance", "terms_per_axis", k, &d.terms_per_axis)?;
             let amax = require(ctx, "disturbance", "amplitude_max", k, &d.amplitude_max)?.0;
             let omax = require(ctx, "disturbance", "omega_max", k, &d.omega_max)?.0;
-            if per_axis < 1 || per_axis > MAX_RANDOM_TERMS_PER_AXIS {
+            if !(1..=MAX_RANDOM_TERMS_PER_AXIS).contains(&per_axis) {
                 return Err(ctx.invalid(
                     "disturbance.terms_per_axis",
                     format!("must lie in 1..={MAX_RANDOM_TERMS_PER_AXIS}; got {per_axis}"),
@@ -1285,7 +1310,11 @@ pub(crate) fn random_disturbance(seed: u64, per_axis: u32, amax: Vec3, omax: Vec
     Disturbance { terms }
 }
 
-fn resolve_safety(ctx: &Ctx<'_>, s: &SafetySection, dist: &Disturbance) -> Result<Safety, ScenarioError> {
+fn resolve_safety(
+    ctx: &Ctx<'_>,
+    s: &SafetySection,
+    dist: &Disturbance,
+) -> Result<Safety, ScenarioError> {
     let safety = Safety {
         enabled: s.enabled.unwrap_or(true),
         lambda1: s.lambda1.unwrap_or(DEFAULT_LAMBDA),
@@ -1298,8 +1327,16 @@ fn resolve_safety(ctx: &Ctx<'_>, s: &SafetySection, dist: &Disturbance) -> Resul
         follower_radius: s.follower_radius.unwrap_or(DEFAULT_FOLLOWER_RADIUS),
         sensing_radius: s.sensing_radius,
     };
-    ctx.positive("safety.lambda1", safety.lambda1, "ECBF pole λ1 > 0, Theorem 2")?;
-    ctx.positive("safety.lambda2", safety.lambda2, "ECBF pole λ2 > 0, Theorem 2")?;
+    ctx.positive(
+        "safety.lambda1",
+        safety.lambda1,
+        "ECBF pole λ1 > 0, Theorem 2",
+    )?;
+    ctx.positive(
+        "safety.lambda2",
+        safety.lambda2,
+        "ECBF pole λ2 > 0, Theorem 2",
+    )?;
     ctx.non_negative("safety.delta1", safety.delta1, "δ1 bound on ‖Θ‖ in (41)")?;
     if !(safety.delta2 >= 0.0 && safety.delta2 < 1.0) {
         return Err(ctx.invalid(
@@ -1319,7 +1356,11 @@ fn resolve_safety(ctx: &Ctx<'_>, s: &SafetySection, dist: &Disturbance) -> Resul
             ),
         ));
     }
-    ctx.positive("safety.slack_weight", safety.slack_weight, "weight of the slack in the relaxed QP")?;
+    ctx.positive(
+        "safety.slack_weight",
+        safety.slack_weight,
+        "weight of the slack in the relaxed QP",
+    )?;
     if safety.follower_avoidance {
         ctx.positive(
             "safety.follower_radius",
@@ -1333,7 +1374,11 @@ fn resolve_safety(ctx: &Ctx<'_>, s: &SafetySection, dist: &Disturbance) -> Resul
         ));
     }
     if let Some(r) = safety.sensing_radius {
-        ctx.positive("safety.sensing_radius", r, "omit the key for unlimited sensing")?;
+        ctx.positive(
+            "safety.sensing_radius",
+            r,
+            "omit the key for unlimited sensing",
+        )?;
     }
     Ok(safety)
 }

@@ -4,13 +4,13 @@
 //! leader, graph, obstacles, disturbance, all gains, safety filter, timing).
 //! [`load`] reads and validates it and returns the resolved [`Scenario`];
 //! every error names the file, line, column and field.
-
 //!
 //! The file format is documented in `scenario/FORMAT.md` (and in the
 //! source of the private `file` module).
 
 mod file;
 mod locate;
+pub mod overrides;
 pub mod model;
 
 pub use file::{
@@ -19,9 +19,10 @@ pub use file::{
     DEFAULT_SLACK_WEIGHT, DEFAULT_U_MAX, MAX_RANDOM_TERMS_PER_AXIS,
 };
 pub use model::*;
+pub use overrides::Override;
 
-/// Most followers a scenario may have (capacity of the IPC messages and
-/// services; `ipc-types` sizes its arrays with this).
+/// Most followers a scenario may have (the capacity the IPC messages and
+/// services are sized for; `ipc-types` should use this constant).
 pub const MAX_FOLLOWERS: usize = 64;
 /// Most obstacles a scenario may have (capacity of the world message).
 pub const MAX_OBSTACLES: usize = 64;
@@ -65,6 +66,21 @@ pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
         source,
     })?;
     parse(&text, &path.display().to_string())
+}
+
+/// Like [`load`], with `--set KEY=VALUE` overrides applied to the file's
+/// text before validation.
+pub fn load_with(path: &Path, overrides: &[Override]) -> Result<Scenario, ScenarioError> {
+    if overrides.is_empty() {
+        return load(path);
+    }
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        file: origin.clone(),
+        source,
+    })?;
+    let edited = overrides::apply(&text, &origin, overrides)?;
+    parse(&edited, &origin)
 }
 
 /// Parse and validate scenario text; `origin` names the file in errors.

@@ -141,7 +141,9 @@ fn descend(node: &Item, offset: usize, path: &mut Vec<Seg>) -> bool {
             continue;
         };
         path.push(Seg::Key(k));
-        if contains(&kspan, offset) || descend(child, offset, path) || contains(&child.span(), offset)
+        if contains(&kspan, offset)
+            || descend(child, offset, path)
+            || contains(&child.span(), offset)
         {
             return true;
         }

@@ -263,7 +263,7 @@ pub struct Safety {
     pub delta1: f64,
     /// δ2*: relative model-error bound, 0 ≤ δ2* < 1.
     pub delta2: f64,
-    /// Input box U: |u_j| ≤ u_max[j].
+    /// Input box U: |u_j| ≤ u_max\[j\].
     pub u_max: Vec3,
     /// Weight of the slack in the relaxed QP used when the hard QP is infeasible.
     pub slack_weight: f64,

@@ -212,13 +212,10 @@ fn safety_metrics_on_hand_made_run() {
     // Follower 2 vs obstacle 1: 109 - 1, 106.25 - 1, 35, 35 -> 35 at t=2 (first).
     // Follower 2 vs obstacle 2: 9-4, 6.25-4, 16-4, 12 -> 2.25 at t=1.
     let expect = [[-0.75, -3.0], [35.0, 2.25]];
-    for i in 0..2 {
-        for k in 0..2 {
-            assert!(
-                (s.min_h_per_agent_obstacle[i][k] - expect[i][k]).abs() < 1e-12,
-                "[{i}][{k}] {}",
-                s.min_h_per_agent_obstacle[i][k]
-            );
+    for (i, row) in expect.iter().enumerate() {
+        for (k, &want) in row.iter().enumerate() {
+            let got = s.min_h_per_agent_obstacle[i][k];
+            assert!((got - want).abs() < 1e-12, "[{i}][{k}] {got} vs {want}");
         }
     }
     assert_eq!(s.min_h_time_s, vec![vec![1.0, 3.0], vec![2.0, 1.0]]);

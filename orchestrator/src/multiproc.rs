@@ -1,0 +1,570 @@
+//! The multi-process runtime behind `orchestrator up`: one `plant` process
+//! (the tick master) and one `agent` process per follower, talking over
+//! iceoryx2 shared memory (DESIGN.md "Tick protocol").
+//!
+//! [`run`]:
+//! 1. removes what dead orchestrators left (shared memory and iceoryx2 roots
+//!    whose run id encodes a pid that is no longer alive);
+//! 2. creates a private iceoryx2 prefix and root for this run
+//!    ([`ipc_types::RunIds`]), so concurrent runs never see each other;
+//! 3. spawns the plant, then the agents (launch configuration on stdin);
+//!    the plant starts tick 0 once every agent reports its ports connected;
+//! 4. supervises: progress from the plant, Ctrl-C/SIGTERM (or the caller's
+//!    stop flag) and failed children stop the run — the plant is asked to
+//!    stop (it finishes `trajectory.csv` and reports partial metrics), then
+//!    the agents stop on the plant's stop message; stragglers get SIGTERM,
+//!    then SIGKILL;
+//! 5. reaps every child, removes the run's shared memory and iceoryx2 root,
+//!    and returns what `summary.json` needs.
+
+mod children;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use crossbeam_channel::RecvTimeoutError;
+use ipc_types::child::pid_alive;
+use ipc_types::launch::sweep_stale_runs;
+use ipc_types::{
+    AgentConnections, AgentEvent, DeadAgent, LaunchConfig, LinkStaleness, Percentiles, PlantDone,
+    PlantEvent, Role, RunIds, ServiceWiring, MAX_FOLLOWERS, MAX_OBSTACLES, PROTOCOL_VERSION,
+};
+use plant::record::RunMetrics;
+use scenario::{Mode, Scenario};
+
+use children::{ChildProc, Exit, Line};
+
+pub use ipc_types::{AgentConnections as Connections, LinkStaleness as Link};
+
+/// Options of a multi-process run.
+pub struct MultiOptions {
+    /// Lockstep or realtime (the scenario's own mode is ignored).
+    pub mode: Mode,
+    /// The run directory (must exist or be creatable); the plant writes
+    /// `trajectory.csv` into it, children's logs go to `logs/`.
+    pub out_dir: PathBuf,
+    /// Where the `plant` and `agent` executables are; default: the
+    /// directory of the current executable (or its parent, for test
+    /// binaries in `target/<profile>/deps`).
+    pub bin_dir: Option<PathBuf>,
+    /// Called with (ticks done, total ticks) as the plant progresses.
+    pub progress: Option<Box<dyn FnMut(u64, u64) + Send>>,
+    /// An extra stop flag (e.g. the CLI's own signal flag); SIGINT/SIGTERM
+    /// are caught by [`run`] itself as well.
+    pub stop: Option<Arc<AtomicBool>>,
+    /// Pin each process to a CPU (plant on 0, agents spread over the rest).
+    pub pin_cpus: bool,
+}
+
+impl MultiOptions {
+    pub fn new(mode: Mode, out_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            mode,
+            out_dir: out_dir.into(),
+            bin_dir: None,
+            progress: None,
+            stop: None,
+            pin_cpus: false,
+        }
+    }
+}
+
+/// Why the run ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StopReason {
+    /// Every tick ran.
+    Completed,
+    /// SIGINT/SIGTERM (or the caller's stop flag).
+    Interrupted,
+    /// A child process failed (which and why).
+    ChildFailed(String),
+}
+
+/// CPU use of one child over the whole run (from `wait4`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ProcessUsage {
+    /// `plant` or `agent-<i>`.
+    pub name: String,
+    pub pid: u32,
+    pub user_s: f64,
+    pub sys_s: f64,
+    /// (user + sys) / wall time of the run, in % of one core.
+    pub cpu_percent: f64,
+    pub max_rss_kb: u64,
+    /// How it ended ("exited with status 0", "killed by signal 9 (SIGKILL)").
+    pub exit: String,
+}
+
+/// Everything a multi-process run produced (what `summary.json` needs).
+#[derive(Debug, Clone)]
+pub struct MultiOutcome {
+    /// The plant's metrics; `None` only if the plant died before reporting
+    /// (then `trajectory.csv` is incomplete and `stop` says why).
+    pub metrics: Option<RunMetrics>,
+    pub plant_pid: u32,
+    pub agent_pids: Vec<u32>,
+    pub ticks_done: u64,
+    pub stop: StopReason,
+    /// Round trip per tick: plant publishes world → last command of that tick received.
+    pub latency_us: Percentiles,
+    /// Realtime: ticks where a live agent's command of that tick missed its deadline.
+    pub missed_ticks: u64,
+    /// Realtime: per agent, ticks whose command missed the deadline.
+    pub missed_per_agent: Vec<u64>,
+    /// Realtime: ticks the plant started more than one tick late.
+    pub overruns: u64,
+    /// Realtime: largest lateness of a tick start behind its deadline, µs.
+    pub max_lateness_us: f64,
+    /// Per directed link j → i: ticks where the estimate used was older than k−1.
+    pub link_staleness: Vec<LinkStaleness>,
+    /// What each agent opened, in its own words (sorted by agent).
+    pub connections: Vec<AgentConnections>,
+    /// iceoryx2's own listing of the run's services and the nodes that had
+    /// them open just before tick 0.
+    pub wiring: Vec<ServiceWiring>,
+    /// Agents the plant stopped waiting for.
+    pub dead_agents: Vec<DeadAgent>,
+    /// Controller step time per agent, µs (sorted by agent).
+    pub agent_step_us: Vec<Percentiles>,
+    /// CPU use per process.
+    pub processes: Vec<ProcessUsage>,
+    /// Spawn to first tick, ms.
+    pub setup_ms: f64,
+    /// Wall time of the plant's tick loop, s.
+    pub loop_wall_s: f64,
+    /// Wall time of the whole run (spawn to clean-up), s.
+    pub wall_s: f64,
+    /// The run's iceoryx2 ids (prefix, root).
+    pub run: RunIds,
+    /// Stale runs of dead orchestrators removed at start-up.
+    pub swept_stale_runs: Vec<String>,
+    /// Files of this run still present after clean-up (should be empty).
+    pub leftovers: Vec<PathBuf>,
+}
+
+/// Locate the `plant` and `agent` executables.
+pub fn find_binaries(bin_dir: Option<&Path>) -> Result<(PathBuf, PathBuf)> {
+    let mut dirs = Vec::new();
+    match bin_dir {
+        Some(d) => dirs.push(d.to_path_buf()),
+        None => {
+            let exe = std::env::current_exe().context("locating the current executable")?;
+            if let Some(d) = exe.parent() {
+                dirs.push(d.to_path_buf());
+                if d.file_name().is_some_and(|n| n == "deps") {
+                    if let Some(p) = d.parent() {
+                        dirs.push(p.to_path_buf());
+                    }
+                }
+            }
+        }
+    }
+    for d in &dirs {
+        let (p, a) = (d.join("plant"), d.join("agent"));
+        if p.is_file() && a.is_file() {
+            return Ok((p, a));
+        }
+    }
+    bail!(
+        "the plant and agent executables were not found in {} (build them: cargo build --workspace)",
+        dirs.iter()
+            .map(|d| d.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
+}
+
+/// Check what the runtime itself requires of a scenario (the scenario crate
+/// validates the physics).
+pub fn check_scenario(s: &Scenario) -> Result<()> {
+    let n = s.n_followers();
+    if n == 0 || n > MAX_FOLLOWERS {
+        bail!("{n} followers: the multi-process runtime supports 1..={MAX_FOLLOWERS}");
+    }
+    if s.obstacles.len() > MAX_OBSTACLES {
+        bail!(
+            "{} obstacles: the multi-process runtime supports at most {MAX_OBSTACLES}",
+            s.obstacles.len()
+        );
+    }
+    if s.ticks() == 0 {
+        bail!("the scenario has no ticks (duration {} s, dt {} s)", s.duration, s.dt);
+    }
+    Ok(())
+}
+
+/// Which CPU each process goes to with `pin_cpus` (slot 0 = plant).
+fn cpu_for(slot: usize, n_cpus: usize) -> Option<usize> {
+    if n_cpus <= 1 {
+        return None;
+    }
+    Some(slot % n_cpus)
+}
+
+struct Collected {
+    done: Option<PlantDone<RunMetrics>>,
+    wiring: Vec<ServiceWiring>,
+    setup_ms: f64,
+    connections: Vec<Option<AgentConnections>>,
+    links: Vec<Vec<LinkStaleness>>,
+    step_us: Vec<Percentiles>,
+    errors: Vec<String>,
+}
+
+/// Run `scenario` as 1 plant + N agent processes.
+pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> {
+    check_scenario(scenario)?;
+    let (plant_exe, agent_exe) = find_binaries(opts.bin_dir.as_deref())?;
+    let n = scenario.n_followers();
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("creating {}", opts.out_dir.display()))?;
+    let log_dir = opts.out_dir.join("logs");
+    std::fs::create_dir_all(&log_dir).with_context(|| format!("creating {}", log_dir.display()))?;
+
+    let swept = sweep_stale_runs(pid_alive);
+    let me = std::process::id();
+    let run_ids = RunIds::new(me);
+    std::fs::create_dir_all(&run_ids.iox_root)
+        .with_context(|| format!("creating {}", run_ids.iox_root.display()))?;
+
+    // Signals: SIGINT/SIGTERM set a flag; the run then shuts down in order.
+    let interrupted = Arc::new(AtomicBool::new(false));
+    let mut sig_ids = Vec::new();
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        sig_ids.push(
+            signal_hook::flag::register(sig, Arc::clone(&interrupted))
+                .context("installing a signal handler")?,
+        );
+    }
+    let result = supervise(scenario, &mut opts, &run_ids, &plant_exe, &agent_exe, &log_dir, &interrupted, n);
+    for id in sig_ids {
+        signal_hook::low_level::unregister(id);
+    }
+    // Whatever happened: every child is reaped by now (ChildProc's Drop kills
+    // stragglers); remove the run's files.
+    run_ids.remove_files();
+    let leftovers = run_ids.leftovers();
+    let mut out = result?;
+    out.swept_stale_runs = swept;
+    out.leftovers = leftovers;
+    Ok(out)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn supervise(
+    scenario: &Scenario,
+    opts: &mut MultiOptions,
+    run_ids: &RunIds,
+    plant_exe: &Path,
+    agent_exe: &Path,
+    log_dir: &Path,
+    interrupted: &AtomicBool,
+    n: usize,
+) -> Result<MultiOutcome> {
+    let started = Instant::now();
+    let me = std::process::id();
+    let n_cpus = std::thread::available_parallelism().map(|x| x.get()).unwrap_or(1);
+    let out_dir = std::fs::canonicalize(&opts.out_dir).unwrap_or_else(|_| opts.out_dir.clone());
+    let base = LaunchConfig {
+        protocol: PROTOCOL_VERSION,
+        role: Role::Plant,
+        scenario: scenario.clone(),
+        mode: opts.mode,
+        run: run_ids.clone(),
+        out_dir,
+        orchestrator_pid: me,
+        plant_pid: 0,
+        cpu: if opts.pin_cpus { cpu_for(0, n_cpus) } else { None },
+    };
+    let (tx, rx) = crossbeam_channel::unbounded::<Line>();
+    let mut procs: Vec<ChildProc> = Vec::with_capacity(n + 1);
+    procs.push(ChildProc::spawn("plant", plant_exe, &base, log_dir, 0, tx.clone())?);
+    let plant_pid = procs[0].pid;
+    for i in 0..n {
+        let cfg = LaunchConfig {
+            role: Role::Agent(i as u32),
+            plant_pid,
+            cpu: if opts.pin_cpus { cpu_for(i + 1, n_cpus) } else { None },
+            ..base.clone()
+        };
+        let name = ipc_types::agent_node_name(i);
+        match ChildProc::spawn(&name, agent_exe, &cfg, log_dir, i + 1, tx.clone()) {
+            Ok(p) => procs.push(p),
+            Err(e) => {
+                // `procs` drop kills and reaps what was started.
+                return Err(e);
+            }
+        }
+    }
+    drop(tx);
+    let agent_pids: Vec<u32> = procs[1..].iter().map(|p| p.pid).collect();
+
+    let mut col = Collected {
+        done: None,
+        wiring: Vec::new(),
+        setup_ms: 0.0,
+        connections: vec![None; n],
+        links: vec![Vec::new(); n],
+        step_us: vec![Percentiles::default(); n],
+        errors: Vec::new(),
+    };
+    let mut stop: Option<StopReason> = None;
+    let mut stop_sent: Option<Instant> = None;
+    let mut plant_exited_at: Option<Instant> = None;
+    let mut termed = false;
+    let mut killed = false;
+    let external = opts.stop.clone();
+
+    loop {
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(Line::Text(slot, line)) => handle_line(slot, &line, &mut col, opts, n),
+            Ok(Line::Eof(_)) => {}
+            Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => {}
+        }
+        while let Ok(l) = rx.try_recv() {
+            if let Line::Text(slot, line) = l {
+                handle_line(slot, &line, &mut col, opts, n);
+            }
+        }
+
+        // Reap and classify exits.
+        for slot in 0..procs.len() {
+            let was = procs[slot].reaped.is_some();
+            if procs[slot].try_reap() && !was {
+                // Read everything the child wrote before judging its exit.
+                procs[slot].join_reader();
+                while let Ok(l) = rx.try_recv() {
+                    if let Line::Text(s, line) = l {
+                        handle_line(s, &line, &mut col, opts, n);
+                    }
+                }
+                let r = procs[slot].reaped.map(|r| r.exit);
+                let p = &procs[slot];
+                let ok = match (slot, r) {
+                    (0, Some(Exit::Code(0))) => col.done.is_some() || stop.is_some(),
+                    (_, Some(Exit::Code(0))) => true,
+                    // An agent that exits because the plant is gone is a
+                    // consequence, not a cause.
+                    (_, Some(Exit::Code(3))) if slot > 0 => procs[0].reaped.is_some(),
+                    _ => false,
+                };
+                if slot == 0 {
+                    plant_exited_at = Some(Instant::now());
+                }
+                if !ok && stop.is_none() {
+                    let tail = p.log_tail(6);
+                    let why = format!(
+                        "{} (pid {}) {}{}",
+                        p.name,
+                        p.pid,
+                        r.map(|e| e.to_string()).unwrap_or_default(),
+                        if tail.is_empty() {
+                            String::new()
+                        } else {
+                            format!("; last log lines:\n{tail}")
+                        }
+                    );
+                    stop = Some(StopReason::ChildFailed(why));
+                }
+            }
+        }
+
+        let all_reaped = procs.iter().all(|p| p.reaped.is_some());
+        if all_reaped {
+            break;
+        }
+
+        // Stop requests.
+        let ext = external.as_ref().is_some_and(|f| f.load(Ordering::Relaxed));
+        if stop.is_none() && (interrupted.load(Ordering::Relaxed) || ext) {
+            stop = Some(StopReason::Interrupted);
+        }
+        if stop.is_some() && stop_sent.is_none() {
+            procs[0].request_stop();
+            stop_sent = Some(Instant::now());
+        }
+
+        // Escalation: the plant has ~5 s to finish its files after a stop
+        // request; agents ~3 s after the plant is gone.
+        let since_stop = stop_sent.map(|t| t.elapsed());
+        let since_plant = plant_exited_at.map(|t| t.elapsed());
+        let term_due = since_stop.is_some_and(|d| d > Duration::from_secs(5))
+            || since_plant.is_some_and(|d| d > Duration::from_secs(3));
+        if term_due && !termed {
+            termed = true;
+            for p in &procs {
+                p.signal(libc::SIGTERM);
+            }
+        }
+        let kill_due = since_stop.is_some_and(|d| d > Duration::from_secs(8))
+            || since_plant.is_some_and(|d| d > Duration::from_secs(5));
+        if kill_due && !killed {
+            killed = true;
+            for p in &procs {
+                p.signal(libc::SIGKILL);
+            }
+        }
+    }
+    for p in &mut procs {
+        p.join_reader();
+    }
+    while let Ok(l) = rx.try_recv() {
+        if let Line::Text(slot, line) = l {
+            handle_line(slot, &line, &mut col, opts, n);
+        }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+
+    let processes = procs
+        .iter()
+        .map(|p| {
+            let r = p.reaped;
+            let (u, s) = r.map(|r| (r.user_s, r.sys_s)).unwrap_or((0.0, 0.0));
+            ProcessUsage {
+                name: p.name.clone(),
+                pid: p.pid,
+                user_s: u,
+                sys_s: s,
+                cpu_percent: if wall_s > 0.0 { 100.0 * (u + s) / wall_s } else { 0.0 },
+                max_rss_kb: r.map(|r| r.max_rss_kb).unwrap_or(0),
+                exit: r.map(|r| r.exit.to_string()).unwrap_or_else(|| "unknown".into()),
+            }
+        })
+        .collect();
+
+    let done = col.done;
+    let stop = match stop {
+        Some(s) => s,
+        None => match &done {
+            Some(d) if d.completed => StopReason::Completed,
+            Some(d) => StopReason::ChildFailed(format!("the plant stopped early: {}", d.stop_cause)),
+            None => StopReason::ChildFailed(format!(
+                "the plant exited without reporting{}",
+                col.errors
+                    .first()
+                    .map(|e| format!(": {e}"))
+                    .unwrap_or_default()
+            )),
+        },
+    };
+    let mut link_staleness: Vec<LinkStaleness> = col.links.into_iter().flatten().collect();
+    link_staleness.sort_by_key(|l| (l.to, l.from));
+    let d = done.as_ref();
+    Ok(MultiOutcome {
+        metrics: done.as_ref().map(|d| d.metrics.clone()),
+        plant_pid,
+        agent_pids,
+        ticks_done: d.map(|d| d.ticks_done).unwrap_or(0),
+        stop,
+        latency_us: d.map(|d| d.latency_us).unwrap_or_default(),
+        missed_ticks: d.map(|d| d.missed_ticks).unwrap_or(0),
+        missed_per_agent: d.map(|d| d.missed_per_agent.clone()).unwrap_or_default(),
+        overruns: d.map(|d| d.overruns).unwrap_or(0),
+        max_lateness_us: d.map(|d| d.max_lateness_us).unwrap_or(0.0),
+        link_staleness,
+        connections: col.connections.into_iter().flatten().collect(),
+        wiring: col.wiring,
+        dead_agents: d.map(|d| d.dead_agents.clone()).unwrap_or_default(),
+        agent_step_us: col.step_us,
+        processes,
+        setup_ms: col.setup_ms,
+        loop_wall_s: d.map(|d| d.loop_wall_s).unwrap_or(0.0),
+        wall_s,
+        run: run_ids.clone(),
+        swept_stale_runs: Vec::new(),
+        leftovers: Vec::new(),
+    })
+}
+
+fn handle_line(slot: usize, line: &str, col: &mut Collected, opts: &mut MultiOptions, n: usize) {
+    if slot == 0 {
+        match ipc_types::from_line::<PlantEvent<RunMetrics>>(line) {
+            Ok(PlantEvent::Ready { wiring, setup_ms }) => {
+                col.wiring = wiring;
+                col.setup_ms = setup_ms;
+            }
+            Ok(PlantEvent::Progress { tick, total }) => {
+                if let Some(p) = opts.progress.as_mut() {
+                    p(tick, total);
+                }
+            }
+            Ok(PlantEvent::AgentDead(_)) => {}
+            Ok(PlantEvent::Done(d)) => col.done = Some(*d),
+            Ok(PlantEvent::Error { message }) => col.errors.push(format!("plant: {message}")),
+            Err(e) => col.errors.push(format!("plant: unreadable report ({e}): {}", line.trim())),
+        }
+    } else {
+        let i = slot - 1;
+        match ipc_types::from_line::<AgentEvent>(line) {
+            Ok(AgentEvent::Connected(c)) if i < n => col.connections[i] = Some(c),
+            Ok(AgentEvent::Done {
+                agent,
+                links,
+                step_us,
+                ..
+            }) if agent < n => {
+                col.links[agent] = links;
+                col.step_us[agent] = step_us;
+            }
+            Ok(AgentEvent::Error { agent, message }) => {
+                col.errors.push(format!("agent-{agent}: {message}"))
+            }
+            Ok(_) => {}
+            Err(e) => col
+                .errors
+                .push(format!("agent-{i}: unreadable report ({e}): {}", line.trim())),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_placement_spreads_over_cpus() {
+        assert_eq!(cpu_for(0, 1), None);
+        assert_eq!(cpu_for(0, 2), Some(0));
+        assert_eq!(cpu_for(3, 2), Some(1));
+    }
+
+    #[test]
+    fn scenario_limits_are_checked() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
+        let mut s = scenario::load(&path).expect("paper scenario");
+        assert!(check_scenario(&s).is_ok());
+        let f = s.followers[0].clone();
+        s.followers = vec![f; MAX_FOLLOWERS + 1];
+        assert!(check_scenario(&s).is_err());
+    }
+
+    /// Manual end-to-end driver (needs `cargo build -p safeswarm-plant -p safeswarm-agent`):
+    /// `SS_DURATION=2 cargo test -p safeswarm-orchestrator --lib multiproc::tests::drive -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn drive() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
+        let mut s = scenario::load(&path).expect("paper scenario");
+        s.duration = std::env::var("SS_DURATION").ok().and_then(|d| d.parse().ok()).unwrap_or(2.0);
+        let mode = match std::env::var("SS_MODE").as_deref() {
+            Ok("realtime") => Mode::Realtime,
+            _ => Mode::Lockstep,
+        };
+        let out = std::env::var("SS_OUT").unwrap_or_else(|_| "/tmp/ss-drive".into());
+        let mut o = MultiOptions::new(mode, &out);
+        o.pin_cpus = std::env::var("SS_PIN").is_ok();
+        let r = run(&s, o).expect("run");
+        println!(
+            "stop {:?} ticks {} wall {:.3} loop {:.3} setup {:.1} ms latency {:?} missed {} overruns {} lateness {:.0} us",
+            r.stop, r.ticks_done, r.wall_s, r.loop_wall_s, r.setup_ms, r.latency_us, r.missed_ticks, r.overruns, r.max_lateness_us
+        );
+        println!("processes {:#?}", r.processes);
+        println!("connections {:#?}", r.connections);
+        println!("wiring {:#?}", r.wiring);
+        println!("links {:?}", r.link_staleness);
+        println!("leftovers {:?} swept {:?}", r.leftovers, r.swept_stale_runs);
+    }
+}
