@@ -68,7 +68,11 @@ fn bench(c: &mut Criterion) {
     let mut warm = Controller::new(&sc, 0);
     warm.step(&far(0));
     let out = warm.clone().step(&far(1));
-    assert_eq!(out.qp.status, QpStatus::Skipped, "case (a) must not need the QP");
+    assert_eq!(
+        out.qp.status,
+        QpStatus::Skipped,
+        "case (a) must not need the QP"
+    );
     c.bench_function("control_step/no_barrier", |b| {
         b.iter_batched_ref(
             || warm.clone(),
@@ -110,7 +114,11 @@ fn bench(c: &mut Criterion) {
     let mut warm = Controller::new(&sc_near, 0);
     warm.step(&near(0));
     let out = warm.clone().step(&near(1));
-    assert_eq!(out.qp.status, QpStatus::Solved, "case (b) must solve the QP: {out:?}");
+    assert_eq!(
+        out.qp.status,
+        QpStatus::Solved,
+        "case (b) must solve the QP: {out:?}"
+    );
     c.bench_function("control_step/active_barrier", |b| {
         b.iter_batched_ref(
             || warm.clone(),

@@ -103,7 +103,10 @@ impl DistributedObserver {
         let chi = self.chi + dt * d.chi_dot;
         let zeta = self.zeta + dt * d.zeta_dot;
         if chi.iter().chain(zeta.iter()).all(|x| x.is_finite())
-            && d.chi_dot.iter().chain(d.zeta_dot.iter()).all(|x| x.is_finite())
+            && d.chi_dot
+                .iter()
+                .chain(d.zeta_dot.iter())
+                .all(|x| x.is_finite())
         {
             self.chi = chi;
             self.zeta = zeta;
@@ -142,7 +145,10 @@ pub fn lambda_min_h(graph: &Graph, n: usize) -> f64 {
         return 0.0;
     }
     let eig = SymmetricEigen::new(h_matrix(graph, n));
-    eig.eigenvalues.iter().copied().fold(f64::INFINITY, f64::min)
+    eig.eigenvalues
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Fixed-time bound (17) of the distributed observer, with `a = a1/a2 > 1`,

@@ -129,7 +129,8 @@ mod tests {
         let t1 = 2.0 / (2f64.powf(0.75) * 0.75) + 2.0 / (2f64.powf(1.25) * 0.75);
         assert!((t_reach_bound(&g) - t1).abs() < 1e-12);
         // (14): κ1^{n1} = 2, κ1^{n2} = 8
-        let t2 = 2.0 / (2f64.powf(0.75) * 2.0 * 2.0 * 0.5) + 2.0 / (2f64.powf(1.25) * 3.0 * 8.0 * 0.5);
+        let t2 =
+            2.0 / (2f64.powf(0.75) * 2.0 * 2.0 * 0.5) + 2.0 / (2f64.powf(1.25) * 3.0 * 8.0 * 0.5);
         assert!((t_sliding_bound(&g) - t2).abs() < 1e-12);
         assert!((fixed_time_bound(&g) - t1 - t2).abs() < 1e-12);
     }
@@ -138,7 +139,10 @@ mod tests {
     fn first_tick_only_stores() {
         let g = paper_scenario().disturbance_observer;
         let mut d = DisturbanceObserver::new(g, V3::repeat(-0.01));
-        assert_eq!(d.step(V3::new(1.0, 2.0, 3.0), V3::repeat(5.0), 1e-3), V3::zeros());
+        assert_eq!(
+            d.step(V3::new(1.0, 2.0, 3.0), V3::repeat(5.0), 1e-3),
+            V3::zeros()
+        );
         // Second tick with a velocity jump: the estimate moves in its direction.
         let th = d.step(V3::new(1.001, 2.0, 3.0), V3::zeros(), 1e-3);
         assert!(th.x > 0.0);

@@ -122,7 +122,7 @@ pub fn lglfh(p: &V3, ob: &Sphere) -> V3 {
 pub fn theorem2_poles(p: &V3, v: &V3, gamma: &V3, ob: &Sphere, cfg: Poles) -> Poles {
     let h0 = h(p, ob);
     let hd0 = h_dot(p, v, ob);
-    if !(h0 > 0.0) || !hd0.is_finite() {
+    if h0.is_nan() || h0 <= 0.0 || !hd0.is_finite() {
         return cfg;
     }
     let mut l1 = cfg.lambda1;
@@ -165,6 +165,46 @@ pub fn robust_rows(
     let phi = poles.pi_theta(h(p, ob), h_dot(p, v, ob)) - delta1_star(p, ob, delta1);
     let l2 = lf2h(p, v, gamma, ob);
     let lg = lglfh(p, ob);
+    let xi1 = 1.0 + delta2;
+    let xi2 = 1.0 - delta2;
+    [
+        Row {
+            g: xi1 * lg,
+            c: -phi - xi1 * l2,
+        },
+        Row {
+            g: xi2 * lg,
+            c: -phi - xi2 * l2,
+        },
+    ]
+}
+
+/// Reciprocal robust rows for another follower (follower–follower
+/// avoidance). For two followers i, j with r = p_i − p_j,
+/// ḧ = 2ṙᵀṙ + 2rᵀ(a_i − a_j): neither knows the other's input, so each takes
+/// half of the ECBF budget (the reciprocal split of Wang, Ames & Egerstedt,
+/// "Safety barrier certificates for collisions-free multirobot systems",
+/// IEEE T-RO 2017):
+///
+/// ½ (Πθ + 2ṙᵀṙ) + 2rᵀ(Γ_i v_i + u_i) − δ1* ≥ 0   for i, and the mirror row for j.
+///
+/// Added, the two rows give ḧ + Πθ ≥ 2rᵀ(Θ_i − Θ_j) + 2δ1* − ... ≥ 0 whenever
+/// both ‖Θ‖ ≤ `delta1`: the pair keeps h ≥ 0 if both filters run. δ2* is
+/// applied to the model part as in (42). `peer.a` is ignored.
+pub fn reciprocal_rows(
+    p: &V3,
+    v: &V3,
+    gamma: &V3,
+    peer: &Sphere,
+    poles: Poles,
+    delta1: f64,
+    delta2: f64,
+) -> [Row; 2] {
+    let r = p - peer.p;
+    let rd = v - peer.v;
+    let phi = 0.5 * poles.pi_theta(h(p, peer), h_dot(p, v, peer)) - delta1_star(p, peer, delta1);
+    let l2 = rd.dot(&rd) + 2.0 * r.dot(&gamma.component_mul(v));
+    let lg = 2.0 * r;
     let xi1 = 1.0 + delta2;
     let xi2 = 1.0 - delta2;
     [
@@ -234,8 +274,14 @@ mod tests {
             let ob = moving(t0);
             let hd = h_dot(&p, &v, &ob);
             let hdd = lf2h(&p, &v, &gamma, &ob) + lglfh(&p, &ob).dot(&u);
-            assert!((hd - hd_fd).abs() < 1e-5 * (1.0 + hd.abs()), "{hd} vs {hd_fd}");
-            assert!((hdd - hdd_fd).abs() < 1e-3 * (1.0 + hdd.abs()), "{hdd} vs {hdd_fd}");
+            assert!(
+                (hd - hd_fd).abs() < 1e-5 * (1.0 + hd.abs()),
+                "{hd} vs {hd_fd}"
+            );
+            assert!(
+                (hdd - hdd_fd).abs() < 1e-3 * (1.0 + hdd.abs()),
+                "{hdd} vs {hdd_fd}"
+            );
         }
     }
 
@@ -313,12 +359,68 @@ mod tests {
                 continue;
             }
             let th = rng.v3(1.0);
-            let th = if th.norm() > 0.0 { th / th.norm() * delta1 * rng.unit() } else { th };
+            let th = if th.norm() > 0.0 {
+                th / th.norm() * delta1 * rng.unit()
+            } else {
+                th
+            };
             let xi_true = lf2h(&p, &v, &gamma, &ob) + lglfh(&p, &ob).dot(&(u + th));
             let pt = poles.pi_theta(h(&p, &ob), h_dot(&p, &v, &ob));
             assert!(xi_true + pt >= -1e-9, "ξ={xi_true} Πθ={pt}");
             checked += 1;
         }
         assert!(checked > 100, "too few feasible samples: {checked}");
+    }
+
+    /// Two followers that both satisfy their reciprocal rows give
+    /// ḧ + Πθ ≥ 0 for the pair, for every disturbance within the bound.
+    #[test]
+    fn reciprocal_rows_add_up_to_the_pair_ecbf() {
+        let mut rng = Lcg::new(7);
+        let poles = Poles {
+            lambda1: 1.0,
+            lambda2: 1.5,
+        };
+        let (bound, d2) = (0.4, 0.05);
+        let mut checked = 0;
+        for _ in 0..500 {
+            let mut r3 = || rng.v3(3.0);
+            let (pi, vi, pj, vj) = (r3(), r3(), r3(), r3());
+            let (ui, uj) = (r3() * 4.0, r3() * 4.0);
+            let (ti, tj) = (r3(), r3());
+            let (ti, tj) = (ti * (bound / ti.norm()), tj * (bound / tj.norm()));
+            let gamma = V3::new(-0.01, -0.02, -0.01);
+            let radius = 1.0;
+            let peer_of_i = Sphere {
+                p: pj,
+                v: vj,
+                a: V3::zeros(),
+                radius,
+            };
+            let peer_of_j = Sphere {
+                p: pi,
+                v: vi,
+                a: V3::zeros(),
+                radius,
+            };
+            let rows_i = reciprocal_rows(&pi, &vi, &gamma, &peer_of_i, poles, bound, d2);
+            let rows_j = reciprocal_rows(&pj, &vj, &gamma, &peer_of_j, poles, bound, d2);
+            let ok = |rows: &[Row; 2], u: &V3| rows.iter().all(|row| row.margin(u) >= 0.0);
+            if !(ok(&rows_i, &ui) && ok(&rows_j, &uj)) {
+                continue;
+            }
+            checked += 1;
+            let (r, rd) = (pi - pj, vi - vj);
+            let ai = gamma.component_mul(&vi) + ui + ti;
+            let aj = gamma.component_mul(&vj) + uj + tj;
+            let hdd = 2.0 * rd.dot(&rd) + 2.0 * r.dot(&(ai - aj));
+            let hh = r.dot(&r) - radius * radius;
+            let lhs = hdd + poles.pi_theta(hh, 2.0 * r.dot(&rd));
+            assert!(lhs >= -1e-9, "pair ECBF violated: {lhs}");
+        }
+        assert!(
+            checked > 50,
+            "too few feasible samples ({checked}) to mean anything"
+        );
     }
 }

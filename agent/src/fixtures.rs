@@ -4,15 +4,25 @@
 //! DESIGN.md ("The model").
 
 use scenario::{
-    ControlGains, Disturbance, DoGains, Follower, Graph, Leader, Mode, Obstacle, ObserverGains,
-    ObserverInit, Runtime, Safety, Scenario, SineTerm,
+    ControlGains, Disturbance, DoGains, Follower, Graph, Leader, Mode, ObserverGains, ObserverInit,
+    Obstacle, Runtime, Safety, Scenario, SineTerm,
 };
 
 /// Section 5: 4 followers on the helix leader, graph (0,1),(0,2),(1,3),(2,3),(2,4)
 /// (paper numbering), six obstacles, the paper's control and DO gains.
 pub fn paper_scenario() -> Scenario {
-    let offsets = [[-3.0, 3.0, 0.0], [-3.0, -3.0, 0.0], [3.0, 3.0, 0.0], [3.0, -3.0, 0.0]];
-    let p0 = [[30.0, 65.0, 3.0], [31.0, 56.0, -4.0], [39.0, 66.0, 2.0], [41.0, 57.0, -3.0]];
+    let offsets = [
+        [-3.0, 3.0, 0.0],
+        [-3.0, -3.0, 0.0],
+        [3.0, 3.0, 0.0],
+        [3.0, -3.0, 0.0],
+    ];
+    let p0 = [
+        [30.0, 65.0, 3.0],
+        [31.0, 56.0, -4.0],
+        [39.0, 66.0, 2.0],
+        [41.0, 57.0, -3.0],
+    ];
     let followers = (0..4)
         .map(|i| Follower {
             p0: p0[i],
@@ -24,19 +34,44 @@ pub fn paper_scenario() -> Scenario {
         .collect();
     let st = |x: f64| vec![x];
     let obstacles = vec![
-        Obstacle { position: [st(47.0), st(86.0), st(10.0)], radius: 5.0 },
-        Obstacle { position: [st(52.0), st(78.0), st(9.0)], radius: 4.0 },
-        Obstacle { position: [st(43.0), st(82.0), st(61.5)], radius: 5.0 },
-        Obstacle { position: [st(49.0), st(75.0), st(60.5)], radius: 5.5 },
         Obstacle {
-            position: [vec![95.0, -0.06], vec![15.0, 0.0, 0.001], vec![100.0, -0.089]],
+            position: [st(47.0), st(86.0), st(10.0)],
+            radius: 5.0,
+        },
+        Obstacle {
+            position: [st(52.0), st(78.0), st(9.0)],
+            radius: 4.0,
+        },
+        Obstacle {
+            position: [st(43.0), st(82.0), st(61.5)],
+            radius: 5.0,
+        },
+        Obstacle {
+            position: [st(49.0), st(75.0), st(60.5)],
+            radius: 5.5,
+        },
+        Obstacle {
+            position: [
+                vec![95.0, -0.06],
+                vec![15.0, 0.0, 0.001],
+                vec![100.0, -0.089],
+            ],
             radius: 3.0,
         },
-        Obstacle { position: [st(69.0), st(83.0), st(124.5)], radius: 6.0 },
+        Obstacle {
+            position: [st(69.0), st(83.0), st(124.5)],
+            radius: 6.0,
+        },
     ];
     let disturbance = Disturbance {
         terms: vec![
-            SineTerm { axis: 0, amplitude: 0.3, omega: 0.5, phase: 0.0, follower_phase: 1.0 },
+            SineTerm {
+                axis: 0,
+                amplitude: 0.3,
+                omega: 0.5,
+                phase: 0.0,
+                follower_phase: 1.0,
+            },
             SineTerm {
                 axis: 1,
                 amplitude: 0.3,
@@ -44,7 +79,13 @@ pub fn paper_scenario() -> Scenario {
                 phase: std::f64::consts::FRAC_PI_2,
                 follower_phase: 1.0,
             },
-            SineTerm { axis: 2, amplitude: 0.2, omega: 0.3, phase: 0.0, follower_phase: 0.0 },
+            SineTerm {
+                axis: 2,
+                amplitude: 0.2,
+                omega: 0.3,
+                phase: 0.0,
+                follower_phase: 0.0,
+            },
         ],
     };
     let delta1 = disturbance.bound();
@@ -64,7 +105,10 @@ pub fn paper_scenario() -> Scenario {
             climb_rate: 0.5,
         },
         followers,
-        graph: Graph { leader_edges: vec![0, 1], edges: vec![(0, 2), (1, 2), (1, 3)] },
+        graph: Graph {
+            leader_edges: vec![0, 1],
+            edges: vec![(0, 2), (1, 2), (1, 3)],
+        },
         obstacles,
         disturbance,
         control: ControlGains {
@@ -106,6 +150,9 @@ pub fn paper_scenario() -> Scenario {
             follower_radius: 1.0,
             sensing_radius: None,
         },
-        runtime: Runtime { agent_timeout_ticks: 1000, neighbour_stale_ticks: 50 },
+        runtime: Runtime {
+            agent_timeout_ticks: 1000,
+            neighbour_stale_ticks: 50,
+        },
     }
 }

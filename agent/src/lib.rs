@@ -45,17 +45,16 @@ pub mod qp;
 pub mod sensing;
 pub mod sig;
 #[cfg(test)]
-mod testsupport;
-#[cfg(test)]
 mod tests;
-
+#[cfg(test)]
+mod testsupport;
 
 use nalgebra::Vector3;
 use scenario::{ControlGains, ObserverInit, Safety, Scenario};
 
 use distributed_observer::DistributedObserver;
 use disturbance_observer::DisturbanceObserver;
-use ecbf::{robust_rows, theorem2_poles, Poles, Row, Sphere};
+use ecbf::{reciprocal_rows, robust_rows, theorem2_poles, Poles, Row, Sphere};
 use formation::{nominal_law, LawInput};
 use qp::{clamp_box, FilterResult, SafetyFilter};
 
@@ -187,11 +186,7 @@ fn finite(v: &V3) -> bool {
 }
 
 /// Poles for `id`, computed by Theorem 2 the first time `id` is seen.
-fn poles_for(
-    table: &mut Vec<(usize, Poles)>,
-    id: usize,
-    make: impl FnOnce() -> Poles,
-) -> Poles {
+fn poles_for(table: &mut Vec<(usize, Poles)>, id: usize, make: impl FnOnce() -> Poles) -> Poles {
     match table.binary_search_by_key(&id, |e| e.0) {
         Ok(k) => table[k].1,
         Err(k) => {
@@ -340,7 +335,11 @@ impl Controller {
                 gamma: self.gamma,
             },
         );
-        let u_n = if finite(&law.u_n) { law.u_n } else { V3::zeros() };
+        let u_n = if finite(&law.u_n) {
+            law.u_n
+        } else {
+            V3::zeros()
+        };
 
         // 4. Safety filter (43).
         let result = if self.safety.enabled {
@@ -357,7 +356,11 @@ impl Controller {
                 },
             }
         };
-        let u = if finite(&result.u) { result.u } else { clamp_box(&u_n, &self.filter.u_max()) };
+        let u = if finite(&result.u) {
+            result.u
+        } else {
+            clamp_box(&u_n, &self.filter.u_max())
+        };
         self.u_prev = u;
         let (chi, zeta) = self.observer.estimate();
         AgentOutput {
@@ -405,7 +408,7 @@ impl Controller {
                 let poles = poles_for(&mut self.peer_poles, q.id, || {
                     theorem2_poles(&p, &v, &gamma, &sphere, cfg)
                 });
-                self.rows.extend(robust_rows(
+                self.rows.extend(reciprocal_rows(
                     &p, &v, &gamma, &sphere, poles, s.delta1, s.delta2,
                 ));
             }

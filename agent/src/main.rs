@@ -21,12 +21,14 @@ use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use agent::{AgentInput, Controller, LeaderView, NeighbourEstimate, ObstacleView, PeerView, QpStatus, V3};
+use agent::{
+    AgentInput, Controller, LeaderView, NeighbourEstimate, ObstacleView, PeerView, QpStatus, V3,
+};
 use anyhow::{bail, Result};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::child::{self, EventWriter, Liveness, StopCause};
 use ipc_types::wait::{Backoff, WaitPolicy};
@@ -100,7 +102,10 @@ struct Ports {
     world_svc: services::PubSub<WorldMsg>,
     world: Subscriber<ipc::Service, WorldMsg, ()>,
     control: Subscriber<ipc::Service, ControlMsg, ()>,
-    leader: Option<(services::PubSub<LeaderMsg>, Subscriber<ipc::Service, LeaderMsg, ()>)>,
+    leader: Option<(
+        services::PubSub<LeaderMsg>,
+        Subscriber<ipc::Service, LeaderMsg, ()>,
+    )>,
     neighbours: Vec<Neighbour>,
     estimate_svc: services::PubSub<EstimateMsg>,
     estimate: Publisher<ipc::Service, EstimateMsg, ()>,
@@ -231,12 +236,10 @@ fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result
 /// write to exist).
 fn connected(p: &Ports, degree: usize) -> bool {
     p.world_svc.dynamic_config().number_of_publishers() >= 1
-        && p
-            .leader
+        && p.leader
             .as_ref()
             .is_none_or(|(s, _)| s.dynamic_config().number_of_publishers() >= 1)
-        && p
-            .neighbours
+        && p.neighbours
             .iter()
             .all(|n| n.svc.dynamic_config().number_of_publishers() >= 1)
         && p.estimate_svc.dynamic_config().number_of_subscribers() >= degree
@@ -262,7 +265,11 @@ fn ready_msg(p: &Ports, i: usize) -> StatusMsg {
 /// Newest world sample, if any (older ones are dropped: realtime lag).
 fn newest_world(p: &Ports, buf: &mut WorldMsg) -> Result<bool> {
     let mut got = false;
-    while let Some(s) = p.world.receive().map_err(|e| port_err("world receive", e))? {
+    while let Some(s) = p
+        .world
+        .receive()
+        .map_err(|e| port_err("world receive", e))?
+    {
         *buf = *s;
         got = true;
     }
@@ -271,7 +278,11 @@ fn newest_world(p: &Ports, buf: &mut WorldMsg) -> Result<bool> {
 
 fn stop_received(p: &Ports) -> Result<bool> {
     let mut stop = false;
-    while let Some(s) = p.control.receive().map_err(|e| port_err("control receive", e))? {
+    while let Some(s) = p
+        .control
+        .receive()
+        .map_err(|e| port_err("control receive", e))?
+    {
         stop |= s.kind == control::STOP;
     }
     Ok(stop)
@@ -347,7 +358,10 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
             }
         }
         if backoff.elapsed() > setup_timeout {
-            bail!("no world tick 0 after {} s (connected: {announced})", setup_timeout.as_secs());
+            bail!(
+                "no world tick 0 after {} s (connected: {announced})",
+                setup_timeout.as_secs()
+            );
         }
         backoff.idle_sleep();
     }
@@ -366,177 +380,184 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut ticks = 0u64;
     let mut last_tick: Option<u64> = None;
-    let exit = 'ticks: loop {
-        let k = world.tick;
-        if last_tick.is_some_and(|l| k <= l) {
-            bail!("world tick {k} after tick {last_tick:?}");
-        }
-        last_tick = Some(k);
-        let started = Instant::now();
+    let exit =
+        'ticks: loop {
+            let k = world.tick;
+            if last_tick.is_some_and(|l| k <= l) {
+                bail!("world tick {k} after tick {last_tick:?}");
+            }
+            last_tick = Some(k);
+            let started = Instant::now();
 
-        // Leader of tick k (published before the world), only with a leader edge.
-        let leader = match &ports.leader {
-            Some((_, sub)) => {
-                while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
-                    if s.tick <= k {
-                        leader_latest = Some(*s);
+            // Leader of tick k (published before the world), only with a leader edge.
+            let leader = match &ports.leader {
+                Some((_, sub)) => {
+                    while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
+                        if s.tick <= k {
+                            leader_latest = Some(*s);
+                        }
                     }
+                    leader_latest.map(|l| LeaderView {
+                        p: V3::from(l.p),
+                        v: V3::from(l.v),
+                    })
                 }
-                leader_latest.map(|l| LeaderView {
-                    p: V3::from(l.p),
-                    v: V3::from(l.v),
+                None => None,
+            };
+
+            // Neighbours' estimates of tick k-1 (sorted by id: graph.neighbours is).
+            nb_buf.clear();
+            for nb in &mut ports.neighbours {
+                while let Some(s) = nb
+                    .sub
+                    .receive()
+                    .map_err(|e| port_err("estimate receive", e))?
+                {
+                    if nb.pending.len() == nb.pending.capacity() {
+                        nb.pending.pop_front();
+                    }
+                    nb.pending.push_back(*s);
+                }
+                if k == 0 {
+                    continue;
+                }
+                // Newest estimate with tick ≤ k-1; keep newer ones for later ticks.
+                let due = k - 1;
+                let mut chosen: Option<EstimateMsg> = None;
+                while nb.pending.front().is_some_and(|e| e.tick <= due) {
+                    chosen = nb.pending.pop_front();
+                }
+                match chosen {
+                    Some(e) if due - e.tick <= neighbour_stale => {
+                        let age = due - e.tick;
+                        if age > 0 {
+                            nb.link.stale_ticks += 1;
+                        }
+                        nb.link.max_age_ticks = nb.link.max_age_ticks.max(age);
+                        // Keep it: it stays the newest until a fresher one arrives.
+                        nb.pending.push_front(e);
+                        nb_buf.push(NeighbourEstimate {
+                            id: nb.id,
+                            chi: V3::from(e.chi),
+                            zeta: V3::from(e.zeta),
+                        });
+                    }
+                    Some(e) => {
+                        nb.link.missing_ticks += 1;
+                        nb.link.max_age_ticks = nb.link.max_age_ticks.max(due - e.tick);
+                        nb.pending.push_front(e);
+                    }
+                    None => nb.link.missing_ticks += 1,
+                }
+            }
+
+            let me_state = match world.followers().get(i) {
+                Some(s) => *s,
+                None => bail!("world of tick {k} has {} followers", world.n_followers),
+            };
+            let p = V3::from(me_state.p);
+            let v = V3::from(me_state.v);
+            all_obstacles.clear();
+            all_obstacles.extend(world.obstacles().iter().enumerate().map(|(id, o)| {
+                ObstacleView {
+                    id,
+                    p: V3::from(o.p),
+                    v: V3::from(o.v),
+                    a: V3::from(o.a),
+                    radius: o.radius,
+                }
+            }));
+            // Every obstacle and peer: the controller applies the sensing radius
+            // itself (exactly like orchestrator::inprocess).
+            all_peers.clear();
+            if avoidance {
+                all_peers.extend(
+                    world
+                        .followers()
+                        .iter()
+                        .enumerate()
+                        .filter(|(j, _)| *j != i)
+                        .map(|(id, f)| PeerView {
+                            id,
+                            p: V3::from(f.p),
+                            v: V3::from(f.v),
+                        }),
+                );
+            }
+            let input = AgentInput {
+                tick: k,
+                t: world.t,
+                p,
+                v,
+                leader,
+                neighbours: &nb_buf,
+                obstacles: &all_obstacles,
+                peers: &all_peers,
+            };
+            let out = controller.step(&input);
+
+            // Estimate first, then the command (the plant's tick k+1 then implies
+            // this estimate is delivered).
+            ports
+                .estimate
+                .send_copy(EstimateMsg {
+                    tick: k,
+                    agent: i as u32,
+                    _reserved: 0,
+                    chi: out.chi.into(),
+                    zeta: out.zeta.into(),
                 })
+                .map_err(|e| port_err("estimate send", e))?;
+            let elapsed = started.elapsed().as_nanos() as u64;
+            let qp_status = match out.qp.status {
+                QpStatus::Disabled => QpCode::Disabled,
+                QpStatus::Skipped => QpCode::Skipped,
+                QpStatus::Solved => QpCode::Solved,
+                QpStatus::Relaxed => QpCode::Relaxed,
+                QpStatus::Failed => QpCode::Failed,
+            };
+            ports
+                .command
+                .send_copy(CommandMsg {
+                    tick: k,
+                    agent: i as u32,
+                    qp_status: qp_status as u32,
+                    u: out.u.into(),
+                    u_nominal: out.u_nominal.into(),
+                    chi: out.chi.into(),
+                    zeta: out.zeta.into(),
+                    theta_hat: out.theta_hat.into(),
+                    solve_us: out.qp.solve_us,
+                    active_rows: out.qp.active_rows,
+                    rows: out.qp.rows,
+                    step_ns: elapsed,
+                })
+                .map_err(|e| port_err("command send", e))?;
+            if step_ns.len() < step_ns.capacity() {
+                step_ns.push(elapsed);
             }
-            None => None,
-        };
+            ticks += 1;
 
-        // Neighbours' estimates of tick k-1 (sorted by id: graph.neighbours is).
-        nb_buf.clear();
-        for nb in &mut ports.neighbours {
-            while let Some(s) = nb.sub.receive().map_err(|e| port_err("estimate receive", e))? {
-                if nb.pending.len() == nb.pending.capacity() {
-                    nb.pending.pop_front();
+            // Wait for the next world.
+            let mut backoff = Backoff::new(policy);
+            loop {
+                if newest_world(&ports, &mut world)? {
+                    break;
                 }
-                nb.pending.push_back(*s);
-            }
-            if k == 0 {
-                continue;
-            }
-            // Newest estimate with tick ≤ k-1; keep newer ones for later ticks.
-            let due = k - 1;
-            let mut chosen: Option<EstimateMsg> = None;
-            while nb.pending.front().is_some_and(|e| e.tick <= due) {
-                chosen = nb.pending.pop_front();
-            }
-            match chosen {
-                Some(e) if due - e.tick <= neighbour_stale => {
-                    let age = due - e.tick;
-                    if age > 0 {
-                        nb.link.stale_ticks += 1;
-                    }
-                    nb.link.max_age_ticks = nb.link.max_age_ticks.max(age);
-                    // Keep it: it stays the newest until a fresher one arrives.
-                    nb.pending.push_front(e);
-                    nb_buf.push(NeighbourEstimate {
-                        id: nb.id,
-                        chi: V3::from(e.chi),
-                        zeta: V3::from(e.zeta),
-                    });
+                if backoff.polls() % 16 == 15 && stop_received(&ports)? {
+                    break 'ticks Exit::Clean;
                 }
-                Some(e) => {
-                    nb.link.missing_ticks += 1;
-                    nb.link.max_age_ticks = nb.link.max_age_ticks.max(due - e.tick);
-                    nb.pending.push_front(e);
+                if let Err(c) = live.check() {
+                    break 'ticks exit_of(c);
                 }
-                None => nb.link.missing_ticks += 1,
-            }
-        }
-
-        let me_state = match world.followers().get(i) {
-            Some(s) => *s,
-            None => bail!("world of tick {k} has {} followers", world.n_followers),
-        };
-        let p = V3::from(me_state.p);
-        let v = V3::from(me_state.v);
-        all_obstacles.clear();
-        all_obstacles.extend(world.obstacles().iter().enumerate().map(|(id, o)| ObstacleView {
-            id,
-            p: V3::from(o.p),
-            v: V3::from(o.v),
-            a: V3::from(o.a),
-            radius: o.radius,
-        }));
-        // Every obstacle and peer: the controller applies the sensing radius
-        // itself (exactly like orchestrator::inprocess).
-        all_peers.clear();
-        if avoidance {
-            all_peers.extend(
-                world
-                    .followers()
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != i)
-                    .map(|(id, f)| PeerView {
-                        id,
-                        p: V3::from(f.p),
-                        v: V3::from(f.v),
+                match &ports.wake {
+                    Some(l) => backoff.idle(|nap| {
+                        let _ = l.timed_wait(|_| {}, nap);
                     }),
-            );
-        }
-        let input = AgentInput {
-            tick: k,
-            t: world.t,
-            p,
-            v,
-            leader,
-            neighbours: &nb_buf,
-            obstacles: &all_obstacles,
-            peers: &all_peers,
+                    None => backoff.idle_sleep(),
+                }
+            }
         };
-        let out = controller.step(&input);
-
-        // Estimate first, then the command (the plant's tick k+1 then implies
-        // this estimate is delivered).
-        ports
-            .estimate
-            .send_copy(EstimateMsg {
-                tick: k,
-                agent: i as u32,
-                _reserved: 0,
-                chi: out.chi.into(),
-                zeta: out.zeta.into(),
-            })
-            .map_err(|e| port_err("estimate send", e))?;
-        let elapsed = started.elapsed().as_nanos() as u64;
-        let qp_status = match out.qp.status {
-            QpStatus::Disabled => QpCode::Disabled,
-            QpStatus::Skipped => QpCode::Skipped,
-            QpStatus::Solved => QpCode::Solved,
-            QpStatus::Relaxed => QpCode::Relaxed,
-            QpStatus::Failed => QpCode::Failed,
-        };
-        ports
-            .command
-            .send_copy(CommandMsg {
-                tick: k,
-                agent: i as u32,
-                qp_status: qp_status as u32,
-                u: out.u.into(),
-                u_nominal: out.u_nominal.into(),
-                chi: out.chi.into(),
-                zeta: out.zeta.into(),
-                theta_hat: out.theta_hat.into(),
-                solve_us: out.qp.solve_us,
-                active_rows: out.qp.active_rows,
-                rows: out.qp.rows,
-                step_ns: elapsed,
-            })
-            .map_err(|e| port_err("command send", e))?;
-        if step_ns.len() < step_ns.capacity() {
-            step_ns.push(elapsed);
-        }
-        ticks += 1;
-
-        // Wait for the next world.
-        let mut backoff = Backoff::new(policy);
-        loop {
-            if newest_world(&ports, &mut world)? {
-                break;
-            }
-            if backoff.polls() % 16 == 15 && stop_received(&ports)? {
-                break 'ticks Exit::Clean;
-            }
-            if let Err(c) = live.check() {
-                break 'ticks exit_of(c);
-            }
-            match &ports.wake {
-                Some(l) => backoff.idle(|nap| {
-                    let _ = l.timed_wait(|_| {}, nap);
-                }),
-                None => backoff.idle_sleep(),
-            }
-        }
-    };
     events.send(&AgentEvent::Done {
         agent: i,
         ticks,

@@ -77,6 +77,10 @@ fn settings() -> DefaultSettings<f64> {
         .tol_gap_rel(1e-10)
         .tol_feas(1e-10)
         .tol_ktratio(1e-8)
+        // Iterative refinement costs ~5 µs of ~25 µs per solve on these 3–4
+        // variable problems; termination is still certified by clarabel's
+        // residual tests, and every result is re-checked against the rows.
+        .iterative_refinement_enable(false)
         .presolve_enable(false)
         .build()
         .unwrap_or_default()
@@ -137,11 +141,8 @@ impl SafetyFilter {
         // feasible set, hence the optimum, unchanged and shrinks the KKT system.
         self.solve_rows.clear();
         let umax = self.u_max;
-        self.solve_rows.extend(
-            self.rows
-                .iter()
-                .filter(|r| -r.g.abs().dot(&umax) < r.c),
-        );
+        self.solve_rows
+            .extend(self.rows.iter().filter(|r| -r.g.abs().dot(&umax) < r.c));
 
         let t0 = Instant::now();
         let hard = self.solve(&un, false);
@@ -224,9 +225,9 @@ impl SafetyFilter {
         let a = CscMatrix::new(
             m,
             n,
-            self.colptr.clone(),
-            self.rowval.clone(),
-            self.nzval.clone(),
+            std::mem::take(&mut self.colptr),
+            std::mem::take(&mut self.rowval),
+            std::mem::take(&mut self.nzval),
         );
         let (p, q) = if relaxed {
             (
@@ -246,18 +247,21 @@ impl SafetyFilter {
             )
         };
         let cones = [NonnegativeConeT(m)];
-        let mut solver =
-            DefaultSolver::new(&p, &q, &a, &self.b, &cones, self.settings.clone()).ok()?;
+        let solver = DefaultSolver::new(&p, &q, &a, &self.b, &cones, self.settings.clone());
+        // Give the buffers back (clarabel keeps its own copy).
+        self.colptr = a.colptr;
+        self.rowval = a.rowval;
+        self.nzval = a.nzval;
+        let mut solver = solver.ok()?;
         solver.solve();
         let sol = &solver.solution;
-        if !matches!(sol.status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+        if !matches!(
+            sol.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) {
             return None;
         }
-        let u = V3::new(
-            *sol.x.first()?,
-            *sol.x.get(1)?,
-            *sol.x.get(2)?,
-        );
+        let u = V3::new(*sol.x.first()?, *sol.x.get(1)?, *sol.x.get(2)?);
         if u.iter().all(|x| x.is_finite()) {
             Some(clamp_box(&u, &self.u_max))
         } else {
@@ -337,7 +341,11 @@ mod tests {
         ];
         let r = f.filter(&V3::new(0.0, 2.0, 0.0), &rows);
         assert_eq!(r.report.status, QpStatus::Relaxed);
-        assert!(r.u.x.abs() < 1e-5 && (r.u.y - 2.0).abs() < 1e-5, "{:?}", r.u);
+        assert!(
+            r.u.x.abs() < 1e-5 && (r.u.y - 2.0).abs() < 1e-5,
+            "{:?}",
+            r.u
+        );
     }
 
     #[test]
@@ -384,7 +392,11 @@ mod tests {
         // Stationarity: 2(u − u_n) = Σ μ_k n_k, μ ≥ 0. NNLS by projected gradient.
         let target = 2.0 * (u - un);
         let mut mu = vec![0.0; normals.len()];
-        let lip: f64 = normals.iter().map(|n| n.norm_squared()).sum::<f64>().max(1e-12);
+        let lip: f64 = normals
+            .iter()
+            .map(|n| n.norm_squared())
+            .sum::<f64>()
+            .max(1e-12);
         for _ in 0..20000 {
             let mut res = -target;
             for (k, n) in normals.iter().enumerate() {
@@ -443,6 +455,9 @@ mod tests {
                 solved += 1;
             }
         }
-        assert!(solved > 50, "battery exercised the solver only {solved} times");
+        assert!(
+            solved > 50,
+            "battery exercised the solver only {solved} times"
+        );
     }
 }

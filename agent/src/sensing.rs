@@ -10,8 +10,12 @@ use crate::{ObstacleView, PeerView, V3};
 /// Is the obstacle within the sensing radius?
 #[inline]
 pub fn senses_obstacle(p: &V3, ob: &ObstacleView, radius: Option<f64>) -> bool {
-    let finite = ob.p.iter().chain(ob.v.iter()).chain(ob.a.iter()).all(|x| x.is_finite())
-        && ob.radius.is_finite();
+    let finite =
+        ob.p.iter()
+            .chain(ob.v.iter())
+            .chain(ob.a.iter())
+            .all(|x| x.is_finite())
+            && ob.radius.is_finite();
     finite
         && match radius {
             None => true,
@@ -72,7 +76,9 @@ mod tests {
         assert!(senses_obstacle(&p, &ob(1e6, 3.0), None));
         assert!(!senses_obstacle(&p, &ob(f64::NAN, 3.0), None));
         let obs = [ob(10.0, 3.0), ob(20.0, 1.0), ob(5.0, 0.5)];
-        let ids: Vec<f64> = sensed_obstacles(&p, &obs, Some(8.0)).map(|o| o.p.x).collect();
+        let ids: Vec<f64> = sensed_obstacles(&p, &obs, Some(8.0))
+            .map(|o| o.p.x)
+            .collect();
         assert_eq!(ids, vec![10.0, 5.0]);
     }
 

@@ -93,7 +93,10 @@ mod tests {
                 let h = 1e-6;
                 let fd = (sig(z + h, a) - sig(z - h, a)) / (2.0 * h);
                 let d = dsig(z, a, 1e-6);
-                assert!((fd - d).abs() < 1e-5 * (1.0 + fd.abs()), "a={a} z={z} fd={fd} d={d}");
+                assert!(
+                    (fd - d).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "a={a} z={z} fd={fd} d={d}"
+                );
             }
         }
     }

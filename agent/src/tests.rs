@@ -95,12 +95,12 @@ impl Sim {
             };
             outs.push(self.ctrl[i].step(&input));
         }
-        for i in 0..n {
-            self.est[i] = (outs[i].chi, outs[i].zeta);
+        for (i, out) in outs.iter().enumerate() {
+            self.est[i] = (out.chi, out.zeta);
             let gamma = V3::from(self.sc.followers[i].gamma_diag());
             let d = self.sc.disturbance.clone();
             let theta = move |tt: f64| disturbance(&d, i, tt);
-            let (p, v) = rk4_step(self.p[i], self.v[i], gamma, outs[i].u, t, dt, &theta);
+            let (p, v) = rk4_step(self.p[i], self.v[i], gamma, out.u, t, dt, &theta);
             self.p[i] = p;
             self.v[i] = v;
         }
@@ -172,7 +172,10 @@ fn disturbance_observer_converges_within_bound_15() {
         }
         let _ = p;
         eprintln!("DO case {case}: worst after T(15)={t_bound:.2}s: {worst_after:.2e}");
-        assert!(err_at_t1 > 0.5, "case {case}: the test must start far away ({err_at_t1})");
+        assert!(
+            err_at_t1 > 0.5,
+            "case {case}: the test must start far away ({err_at_t1})"
+        );
         assert!(
             worst_after < 0.05,
             "case {case}: |Θ̂−Θ|∞ = {worst_after} after T(15) = {t_bound:.2} s"
@@ -368,7 +371,10 @@ fn identical_runs_are_bit_identical() {
         let (b, pb) = run(&sc);
         assert_eq!(a.len(), b.len());
         assert!(a == b, "outputs differ between identical runs");
-        assert!(pa.iter().zip(&pb).all(|(x, y)| x.iter().zip(y.iter()).all(|(p, q)| p.to_bits() == q.to_bits())));
+        assert!(pa.iter().zip(&pb).all(|(x, y)| x
+            .iter()
+            .zip(y.iter())
+            .all(|(p, q)| p.to_bits() == q.to_bits())));
     }
     // And the collision course actually exercised the QP in that window.
     let mut sim = Sim::new(collision_course(true));
@@ -411,7 +417,8 @@ fn non_finite_and_foreign_inputs_are_rejected_and_counted() {
         obstacles: &[],
         peers: &[],
     };
-    let nbs: &'static [NeighbourEstimate] = Box::leak(vec![nb_ok, nb_nan, nb_foreign, nb_ok].into_boxed_slice());
+    let nbs: &'static [NeighbourEstimate] =
+        Box::leak(vec![nb_ok, nb_nan, nb_foreign, nb_ok].into_boxed_slice());
     let out = c.step(&input(nbs));
     assert_eq!(c.rejected_inputs(), 3);
     assert!(fingerprint(&out).len() == 18);

@@ -9,11 +9,17 @@ pub struct Lcg(u64);
 
 impl Lcg {
     pub fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407))
+        Self(
+            seed.wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407),
+        )
     }
     /// Uniform in [0, 1).
     pub fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 11) as f64 / (1u64 << 53) as f64
     }
     /// Uniform in [−s, s]³.
@@ -29,12 +35,31 @@ impl Lcg {
 /// Leader (p0, v0, a0) at t (helix and constant velocity only).
 pub fn leader_state(l: &Leader, t: f64) -> (V3, V3, V3) {
     match l {
-        Leader::Helix { center, radius, omega, phase, z0, climb_rate } => {
+        Leader::Helix {
+            center,
+            radius,
+            omega,
+            phase,
+            z0,
+            climb_rate,
+        } => {
             let th = omega * t + phase;
             (
-                V3::new(center[0] + radius * th.cos(), center[1] + radius * th.sin(), z0 + climb_rate * t),
-                V3::new(-radius * omega * th.sin(), radius * omega * th.cos(), *climb_rate),
-                V3::new(-radius * omega * omega * th.cos(), -radius * omega * omega * th.sin(), 0.0),
+                V3::new(
+                    center[0] + radius * th.cos(),
+                    center[1] + radius * th.sin(),
+                    z0 + climb_rate * t,
+                ),
+                V3::new(
+                    -radius * omega * th.sin(),
+                    radius * omega * th.cos(),
+                    *climb_rate,
+                ),
+                V3::new(
+                    -radius * omega * omega * th.cos(),
+                    -radius * omega * omega * th.sin(),
+                    0.0,
+                ),
             )
         }
         Leader::ConstantVelocity { p0, velocity } => {
@@ -70,13 +95,22 @@ pub fn disturbance(d: &Disturbance, index: usize, t: f64) -> V3 {
     let i = (index + 1) as f64;
     let mut th = V3::zeros();
     for term in &d.terms {
-        th[term.axis] += term.amplitude * (term.omega * t + term.phase + term.follower_phase * i).sin();
+        th[term.axis] +=
+            term.amplitude * (term.omega * t + term.phase + term.follower_phase * i).sin();
     }
     th
 }
 
 /// One RK4 step of (3) over [t, t+dt] with u held constant and Θ = theta(t).
-pub fn rk4_step(p: V3, v: V3, gamma: V3, u: V3, t: f64, dt: f64, theta: &dyn Fn(f64) -> V3) -> (V3, V3) {
+pub fn rk4_step(
+    p: V3,
+    v: V3,
+    gamma: V3,
+    u: V3,
+    t: f64,
+    dt: f64,
+    theta: &dyn Fn(f64) -> V3,
+) -> (V3, V3) {
     let f = |tt: f64, v: V3| gamma.component_mul(&v) + u + theta(tt);
     let k1p = v;
     let k1v = f(t, v);

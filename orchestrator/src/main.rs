@@ -13,7 +13,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use orchestrator::report::{self, Ending, Percentiles, RunInfo};
-use orchestrator::{figures, inprocess, rundir};
+use orchestrator::{figures, inprocess, multiproc, rundir};
 use scenario::{Mode, Scenario};
 
 #[derive(Parser)]
@@ -162,7 +162,55 @@ fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool,
         };
         (o.metrics, info)
     } else {
-        anyhow::bail!("multi-process runtime not wired yet");
+        let mut opts = multiproc::MultiOptions::new(s.mode, dir);
+        let b = bar.clone();
+        opts.progress = Some(Box::new(move |done, _| b.set_position(done)));
+        opts.stop = Some(Arc::clone(&stop));
+        let o = multiproc::run(s, opts)?;
+        let ending = match &o.stop {
+            multiproc::StopReason::Completed => Ending::Completed,
+            multiproc::StopReason::Interrupted => Ending::Interrupted,
+            multiproc::StopReason::ChildFailed(why) => Ending::ChildFailed(why.clone()),
+        };
+        let mut extra = serde_json::Map::new();
+        let mut put = |k: &str, v: serde_json::Result<serde_json::Value>| {
+            if let Ok(v) = v {
+                extra.insert(k.to_string(), v);
+            }
+        };
+        put(
+            "realtime",
+            Ok(serde_json::json!({
+                "missed_per_agent": o.missed_per_agent,
+                "overruns": o.overruns,
+                "max_lateness_us": o.max_lateness_us,
+            })),
+        );
+        put("link_staleness", serde_json::to_value(&o.link_staleness));
+        put("connections", serde_json::to_value(&o.connections));
+        put("dead_agents", serde_json::to_value(&o.dead_agents));
+        put("agent_step_us", serde_json::to_value(&o.agent_step_us));
+        put("process_usage", serde_json::to_value(&o.processes));
+        put("setup_ms", Ok(serde_json::json!(o.setup_ms)));
+        put("loop_wall_s", Ok(serde_json::json!(o.loop_wall_s)));
+        put("leftovers", serde_json::to_value(&o.leftovers));
+        let mode = match s.mode {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        };
+        let info = RunInfo {
+            scenario: s,
+            mode,
+            ticks_done: o.ticks_done,
+            wall_s: o.wall_s,
+            ending,
+            plant_pid: Some(o.plant_pid),
+            agent_pids: o.agent_pids.clone(),
+            missed_ticks: o.missed_ticks,
+            latency_us: o.latency_us,
+            extra,
+        };
+        (o.metrics.unwrap_or_default(), info)
     };
     bar.finish_and_clear();
     let summary = report::summary(&metrics, &info)?;

@@ -15,7 +15,8 @@
 //!    the agents stop on the plant's stop message; stragglers get SIGTERM,
 //!    then SIGKILL;
 //! 5. reaps every child, removes the run's shared memory and iceoryx2 root,
-//!    and returns what `summary.json` needs.
+//!    writes `connections.json` (who opened which service) and returns what
+//!    `summary.json` needs.
 
 mod children;
 
@@ -145,6 +146,50 @@ pub struct MultiOutcome {
     pub leftovers: Vec<PathBuf>,
 }
 
+impl MultiOutcome {
+    /// Extra top-level keys for `summary.json` (everything of the outcome
+    /// the common summary does not already hold): `connections` (each
+    /// agent's own report of what it opened), `iceoryx2_services`
+    /// (iceoryx2's listing: service → nodes that had it open at tick 0),
+    /// `link_staleness` (per directed link), `realtime` (missed deadlines per
+    /// agent, overruns, lateness), `dead_agents`, `process_usage` (CPU per
+    /// process), `agent_step_us`, `latency_us_detail` (with count and mean),
+    /// `setup_ms`, `loop_wall_s`, `leftovers`, and `iceoryx2` (prefix, root,
+    /// stale runs swept at start-up).
+    pub fn summary_extra(&self) -> serde_json::Map<String, serde_json::Value> {
+        use serde_json::{json, to_value, Value};
+        let mut m = serde_json::Map::new();
+        let v = |x: Result<Value, serde_json::Error>| x.unwrap_or(Value::Null);
+        m.insert(
+            "realtime".into(),
+            json!({
+                "missed_per_agent": self.missed_per_agent,
+                "overruns": self.overruns,
+                "max_lateness_us": self.max_lateness_us,
+            }),
+        );
+        m.insert("link_staleness".into(), v(to_value(&self.link_staleness)));
+        m.insert("connections".into(), v(to_value(&self.connections)));
+        m.insert("iceoryx2_services".into(), v(to_value(&self.wiring)));
+        m.insert("dead_agents".into(), v(to_value(&self.dead_agents)));
+        m.insert("agent_step_us".into(), v(to_value(&self.agent_step_us)));
+        m.insert("process_usage".into(), v(to_value(&self.processes)));
+        m.insert("latency_us_detail".into(), v(to_value(self.latency_us)));
+        m.insert("setup_ms".into(), json!(self.setup_ms));
+        m.insert("loop_wall_s".into(), json!(self.loop_wall_s));
+        m.insert("leftovers".into(), v(to_value(&self.leftovers)));
+        m.insert(
+            "iceoryx2".into(),
+            json!({
+                "prefix": self.run.iox_prefix,
+                "root": self.run.iox_root,
+                "swept_stale_runs": self.swept_stale_runs,
+            }),
+        );
+        m
+    }
+}
+
 /// Locate the `plant` and `agent` executables.
 pub fn find_binaries(bin_dir: Option<&Path>) -> Result<(PathBuf, PathBuf)> {
     let mut dirs = Vec::new();
@@ -250,7 +295,22 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
     let mut out = result?;
     out.swept_stale_runs = swept;
     out.leftovers = leftovers;
+    write_connections(&opts.out_dir, &out)?;
     Ok(out)
+}
+
+/// `connections.json` in the run directory: the agents' own reports of what
+/// they opened and iceoryx2's listing of the run's services (the topology as
+/// it was really wired).
+fn write_connections(dir: &Path, o: &MultiOutcome) -> Result<()> {
+    let v = serde_json::json!({
+        "connections": o.connections,
+        "iceoryx2_services": o.wiring,
+        "iceoryx2": { "prefix": o.run.iox_prefix, "root": o.run.iox_root },
+    });
+    let p = dir.join("connections.json");
+    let text = serde_json::to_string_pretty(&v).context("serialising connections.json")?;
+    std::fs::write(&p, text + "\n").with_context(|| format!("writing {}", p.display()))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -321,7 +381,7 @@ fn supervise(
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(Line::Text(slot, line)) => handle_line(slot, &line, &mut col, opts, n),
-            Ok(Line::Eof(_)) => {}
+            Ok(Line::Eof) => {}
             Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => {}
         }
         while let Ok(l) = rx.try_recv() {

@@ -9,32 +9,7 @@ use serde_json::{json, Map, Value};
 
 use scenario::Scenario;
 
-/// Percentiles of a latency distribution, microseconds.
-#[derive(Debug, Clone, Copy, Default, Serialize, serde::Deserialize, PartialEq)]
-pub struct Percentiles {
-    pub p50: f64,
-    pub p90: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-}
-
-impl Percentiles {
-    /// From an hdrhistogram recorded in nanoseconds.
-    pub fn from_histogram_ns(h: &hdrhistogram::Histogram<u64>) -> Self {
-        if h.is_empty() {
-            return Self::default();
-        }
-        let us = |v: u64| v as f64 / 1000.0;
-        Self {
-            p50: us(h.value_at_quantile(0.5)),
-            p90: us(h.value_at_quantile(0.9)),
-            p99: us(h.value_at_quantile(0.99)),
-            p999: us(h.value_at_quantile(0.999)),
-            max: us(h.max()),
-        }
-    }
-}
+pub use ipc_types::Percentiles;
 
 /// How a run ended.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -28,7 +28,7 @@ use ipc_types::LaunchConfig;
 #[derive(Debug)]
 pub enum Line {
     Text(usize, String),
-    Eof(usize),
+    Eof,
 }
 
 /// How a child ended.
@@ -144,7 +144,7 @@ impl ChildProc {
                                 }
                             }
                         }
-                        let _ = lines.send(Line::Eof(slot));
+                        let _ = lines.send(Line::Eof);
                     })
                     .context("starting a reader thread")?,
             );

@@ -1,0 +1,336 @@
+//! Helpers for tests that start the real `orchestrator` binary.
+//!
+//! Every run is wrapped in an [`Orch`] guard: bounded in time (killed after a
+//! timeout), and on drop (including a panicking test) it kills the
+//! orchestrator and any plant/agent process it started, and removes the
+//! run's shared memory (`/dev/shm/ss<pid>x*`) and iceoryx2 root
+//! (`/tmp/safeswarm-iox2/ss<pid>x*`).
+
+#![allow(dead_code)]
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// Runs are serialised: the machine class has 2 cores and some checks
+/// (children gone within ~1 s) must not compete with another run.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+pub fn serial() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// `target/<profile>/` (this test executable lives in `target/<profile>/deps/`).
+pub fn target_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    let deps = exe.parent().expect("deps dir");
+    deps.parent().expect("profile dir").to_path_buf()
+}
+
+/// The built `orchestrator` binary, with a clear error when it is missing.
+pub fn orchestrator_bin() -> PathBuf {
+    let p = target_dir().join("orchestrator");
+    for b in ["orchestrator", "plant", "agent"] {
+        let q = target_dir().join(b);
+        assert!(
+            q.is_file(),
+            "{} not found: build the workspace first (cargo build --workspace), then cargo test --workspace",
+            q.display()
+        );
+    }
+    p
+}
+
+pub fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+pub fn paper() -> PathBuf {
+    repo().join("scenarios/paper.toml")
+}
+
+/// Is `pid` a live (non-zombie) process?
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(s) => match s.rfind(')') {
+            Some(i) => !matches!(s[i + 1..].trim_start().chars().next(), Some('Z' | 'X')),
+            None => true,
+        },
+        Err(_) => false,
+    }
+}
+
+fn stat_field(pid: u32, idx_after_comm: usize) -> Option<String> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let i = s.rfind(')')?;
+    s[i + 1..]
+        .split_whitespace()
+        .nth(idx_after_comm)
+        .map(str::to_string)
+}
+
+pub fn ppid(pid: u32) -> Option<u32> {
+    stat_field(pid, 1)?.parse().ok()
+}
+
+pub fn comm(pid: u32) -> String {
+    std::fs::read_to_string(format!("/proc/{pid}/comm"))
+        .unwrap_or_default()
+        .trim()
+        .to_string()
+}
+
+/// Live processes whose parent is `parent`.
+pub fn children_of(parent: u32) -> Vec<u32> {
+    let mut v = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/proc") {
+        for e in rd.flatten() {
+            if let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() {
+                if ppid(pid) == Some(parent) && alive(pid) {
+                    v.push(pid);
+                }
+            }
+        }
+    }
+    v.sort_unstable();
+    v
+}
+
+/// Files of runs owned by orchestrator `pid` in /dev/shm and the iceoryx2 roots.
+pub fn run_files(pid: u32) -> Vec<PathBuf> {
+    let prefix = format!("ss{pid}x");
+    let mut v = Vec::new();
+    for dir in ["/dev/shm", "/tmp/safeswarm-iox2"] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    v.push(e.path());
+                }
+            }
+        }
+    }
+    v
+}
+
+fn remove_run_files(pid: u32) {
+    for p in run_files(pid) {
+        if p.is_dir() {
+            let _ = std::fs::remove_dir_all(&p);
+        } else {
+            let _ = std::fs::remove_file(&p);
+        }
+    }
+}
+
+pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let t = Instant::now();
+    while t.elapsed() < timeout {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    cond()
+}
+
+/// A running `orchestrator` with clean-up on drop.
+pub struct Orch {
+    child: Option<Child>,
+    pub pid: u32,
+    pub out: PathBuf,
+    pub log: PathBuf,
+    /// plant/agent pids seen while it ran.
+    seen: Vec<u32>,
+    status: Option<ExitStatus>,
+}
+
+impl Orch {
+    /// `orchestrator up <scenario> --out <out> -q --no-figures <extra...>`.
+    pub fn up(scenario: &Path, out: &Path, extra: &[&str]) -> Orch {
+        let bin = orchestrator_bin();
+        std::fs::create_dir_all(out.parent().unwrap_or(Path::new("/tmp"))).expect("out parent");
+        let log = out.with_extension("orchestrator.log");
+        let logf = File::create(&log).expect("log file");
+        let logf2 = logf.try_clone().expect("log file");
+        let child = Command::new(&bin)
+            .arg("up")
+            .arg(scenario)
+            .arg("--out")
+            .arg(out)
+            .args(["-q", "--no-figures"])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(logf))
+            .stderr(Stdio::from(logf2))
+            .spawn()
+            .expect("starting the orchestrator");
+        let pid = child.id();
+        Orch {
+            child: Some(child),
+            pid,
+            out: out.to_path_buf(),
+            log,
+            seen: Vec::new(),
+            status: None,
+        }
+    }
+
+    /// Remember the current plant/agent children (for clean-up).
+    pub fn note_children(&mut self) -> Vec<u32> {
+        let kids = children_of(self.pid);
+        for &k in &kids {
+            if !self.seen.contains(&k) {
+                self.seen.push(k);
+            }
+        }
+        kids
+    }
+
+    /// Wait until the plant and `n` agents are running (true) or timeout.
+    pub fn wait_for_children(&mut self, n: usize, timeout: Duration) -> bool {
+        let pid = self.pid;
+        let mut ok = false;
+        wait_until(timeout, || {
+            let kids = children_of(pid);
+            ok = kids.iter().filter(|&&k| comm(k) == "agent").count() == n
+                && kids.iter().any(|&k| comm(k) == "plant");
+            ok
+        });
+        self.note_children();
+        ok
+    }
+
+    pub fn signal(&self, sig: i32) {
+        if self.status.is_none() {
+            // SAFETY: our own unreaped child.
+            unsafe {
+                libc::kill(self.pid as libc::pid_t, sig);
+            }
+        }
+    }
+
+    /// Wait for the exit (panics after `timeout`, killing everything).
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        if let Some(s) = self.status {
+            return s;
+        }
+        let t = Instant::now();
+        loop {
+            self.note_children();
+            let c = self.child.as_mut().expect("child");
+            if let Some(s) = c.try_wait().expect("try_wait") {
+                self.status = Some(s);
+                return s;
+            }
+            if t.elapsed() > timeout {
+                let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+                self.kill_all();
+                panic!(
+                    "orchestrator {} did not finish within {:?}; its output:\n{log}",
+                    self.pid, timeout
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    pub fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    pub fn summary(&self) -> Value {
+        let p = self.out.join("summary.json");
+        let text = std::fs::read_to_string(&p).unwrap_or_else(|e| {
+            panic!("{}: {e}; orchestrator output:\n{}", p.display(), self.output())
+        });
+        serde_json::from_str(&text).expect("summary.json is JSON")
+    }
+
+    pub fn trajectory(&self) -> Vec<u8> {
+        std::fs::read(self.out.join("trajectory.csv")).expect("trajectory.csv")
+    }
+
+    fn kill_all(&mut self) {
+        self.note_children();
+        if let Some(c) = self.child.as_mut() {
+            if self.status.is_none() {
+                let _ = c.kill();
+                self.status = c.wait().ok();
+            }
+        }
+        for &k in &self.seen {
+            let name = comm(k);
+            if alive(k) && (name == "plant" || name == "agent") {
+                // SAFETY: a process this test's orchestrator started.
+                unsafe {
+                    libc::kill(k as libc::pid_t, libc::SIGKILL);
+                }
+            }
+        }
+    }
+
+    /// Assert the run left nothing: no process, no shared memory, no iceoryx2 root.
+    pub fn assert_clean(&mut self, pids: &[u32]) {
+        self.note_children();
+        let mut all: Vec<u32> = pids.to_vec();
+        all.extend(self.seen.iter().copied());
+        let gone = wait_until(Duration::from_secs(3), || all.iter().all(|&p| !alive(p)));
+        let still: Vec<(u32, String)> = all
+            .iter()
+            .filter(|&&p| alive(p))
+            .map(|&p| (p, comm(p)))
+            .collect();
+        assert!(gone, "processes of the run still alive: {still:?}");
+        let files = run_files(self.pid);
+        assert!(files.is_empty(), "files of the run left behind: {files:?}");
+    }
+}
+
+impl Drop for Orch {
+    fn drop(&mut self) {
+        self.kill_all();
+        // Children exit on their own (PDEATHSIG); give them a moment, then sweep.
+        let seen = self.seen.clone();
+        wait_until(Duration::from_secs(2), || seen.iter().all(|&p| !alive(p)));
+        remove_run_files(self.pid);
+    }
+}
+
+/// pids from summary.json: (plant, agents).
+pub fn pids(summary: &Value) -> (u32, Vec<u32>) {
+    let plant = summary["processes"]["plant"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no processes.plant in {summary}")) as u32;
+    let agents = summary["processes"]["agents"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no processes.agents in {summary}"))
+        .iter()
+        .map(|v| v.as_u64().expect("pid") as u32)
+        .collect();
+    (plant, agents)
+}
+
+/// A copy of `src` with `from` replaced by `to` (must occur exactly once).
+pub fn edited_scenario(src: &Path, dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
+    let text = std::fs::read_to_string(src).expect("scenario");
+    assert_eq!(
+        text.matches(from).count(),
+        1,
+        "{from:?} must occur exactly once in {}",
+        src.display()
+    );
+    let p = dir.join(name);
+    std::fs::write(&p, text.replace(from, to)).expect("write scenario");
+    p
+}
+
+pub fn exit_code(s: &ExitStatus) -> Option<i32> {
+    s.code()
+}
