@@ -218,7 +218,7 @@ fn snapshots(s: &PlotSeries, path: &Path) -> Result<()> {
     let m = s.obstacle_radius.len();
     let cols = m.clamp(1, 3);
     let rows = m.div_ceil(cols);
-    let root = BitMapBackend::new(path, (450 * cols as u32, 430 * rows as u32)).into_drawing_area();
+    let root = BitMapBackend::new(path, (560 * cols as u32, 520 * rows as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let panels = root.split_evenly((rows, cols));
     for (j, panel) in panels.iter().enumerate().take(m) {
@@ -251,15 +251,16 @@ fn draw_snapshot(
     let c = s.obstacles[j][k_star];
     let r = s.obstacle_radius[j];
     let half = (3.0 * r).max(12.0);
+
     let mut chart = ChartBuilder::on(area)
         .caption(
             format!(
-                "obstacle {} near t = {:.0} s (min h = {:.2})",
+                "obstacle {}, t = {:.1} s ± 10 s, min h = {:.2} m² (circles: section at each UAV's altitude)",
                 j + 1,
                 s.t[k_star],
-                s.h.iter().map(|h| h[j][k_star]).fold(f64::INFINITY, f64::min)
+                s.h.iter().map(|h| h[j][k_star]).fold(f64::INFINITY, f64::min),
             ),
-            ("sans-serif", 16),
+            ("sans-serif", 13),
         )
         .margin(8)
         .x_label_area_size(30)
@@ -273,13 +274,31 @@ fn draw_snapshot(
         .label_style(("sans-serif", 12))
         .draw()
         .map_err(err)?;
-    let circle = (0..=64).map(|q| {
-        let a = q as f64 / 64.0 * std::f64::consts::TAU;
-        (c[0] + r * a.cos(), c[1] + r * a.sin())
-    });
+    // The sphere's outline seen from above (grey disk), and for each
+    // follower, in its colour, the sphere's horizontal section at that
+    // follower's altitude at the marked instant: a follower's marker must lie
+    // outside its own circle (a follower passing over or under the sphere
+    // may cross the grey disk).
+    let ring = |radius: f64| -> Vec<(f64, f64)> {
+        (0..=64)
+            .map(|q| {
+                let a = q as f64 / 64.0 * std::f64::consts::TAU;
+                (c[0] + radius * a.cos(), c[1] + radius * a.sin())
+            })
+            .collect()
+    };
     chart
-        .draw_series(std::iter::once(Polygon::new(circle.collect::<Vec<_>>(), BLACK.mix(0.15).filled())))
+        .draw_series(std::iter::once(Polygon::new(ring(r), BLACK.mix(0.12).filled())))
         .map_err(err)?;
+    for (i, p) in s.p.iter().enumerate() {
+        let dz = p[k_star][2] - c[2];
+        if dz.abs() < r {
+            let cut = (r * r - dz * dz).sqrt();
+            chart
+                .draw_series(LineSeries::new(ring(cut), colour(i).mix(0.8).stroke_width(1)))
+                .map_err(err)?;
+        }
+    }
     for (i, p) in s.p.iter().enumerate() {
         let col = colour(i);
         chart

@@ -82,8 +82,8 @@ fn paper_section5_is_safe_and_settles() {
         (15.0, 35.0),
         (15.0, 35.0),
         (115.0, 137.0),
-        (115.0, 137.0),
-        (160.0, 182.0),
+        (117.0, 134.0),
+        (167.0, 182.0),
         (240.0, 268.0),
     ];
     let times = s["safety"]["min_h_time_s"].as_array().expect("times");
