@@ -153,6 +153,8 @@ pub fn paper_scenario() -> Scenario {
         runtime: Runtime {
             agent_timeout_ticks: 1000,
             neighbour_stale_ticks: 50,
+            brake_gain: 1.0,
         },
+        faults: Vec::new(),
     }
 }

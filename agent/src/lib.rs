@@ -41,6 +41,7 @@ pub mod disturbance_observer;
 pub mod ecbf;
 pub mod fixtures;
 pub mod formation;
+pub mod inbox;
 pub mod qp;
 pub mod sensing;
 pub mod sig;
@@ -173,6 +174,8 @@ pub struct Controller {
     /// Graph neighbours of this follower (sorted).
     graph_neighbours: Vec<usize>,
     u_prev: V3,
+    /// Tick of the previous step (None before the first).
+    last_tick: Option<u64>,
     theta_hat: V3,
     rejected: u64,
     rows: Vec<Row>,
@@ -237,6 +240,7 @@ impl Controller {
             seen: vec![false; graph_neighbours.len()],
             graph_neighbours,
             u_prev: V3::zeros(),
+            last_tick: None,
             theta_hat: V3::zeros(),
             rejected: 0,
             rows: Vec::with_capacity(2 * (scenario.obstacles.len() + scenario.n_followers())),
@@ -295,7 +299,13 @@ impl Controller {
             };
         }
 
-        // 1. Disturbance observer (10).
+        // 1. Disturbance observer (10). After skipped ticks (a stalled
+        // process) the stored velocity sample is not the previous tick's:
+        // start the acceleration estimate afresh.
+        if self.last_tick.is_some_and(|last| input.tick != last + 1) {
+            self.dobs.forget_sample();
+        }
+        self.last_tick = Some(input.tick);
         self.theta_hat = self.dobs.step(input.v, self.u_prev, self.dt);
 
         // 2. Distributed observer (16).

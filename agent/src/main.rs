@@ -84,6 +84,9 @@ fn exit_of(c: StopCause) -> Exit {
     }
 }
 
+/// Realtime: wake up this long before the next world is due.
+const REALTIME_WAKE_AHEAD: Duration = Duration::from_micros(200);
+
 fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
     anyhow::anyhow!("iceoryx2 {what}: {e:?}")
 }
@@ -369,6 +372,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     // ---- tick loop ---------------------------------------------------------------
     let neighbour_stale = u64::from(sc.runtime.neighbour_stale_ticks);
     let avoidance = sc.safety.follower_avoidance;
+    let tick_len = Duration::from_secs_f64(sc.dt);
     let policy = match cfg.mode {
         Mode::Lockstep => WaitPolicy::LOCKSTEP,
         Mode::Realtime => WaitPolicy::REALTIME_AGENT,
@@ -377,6 +381,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(world.obstacles().len());
     let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
     let mut leader_latest: Option<LeaderMsg> = None;
+    let mut delay_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut ticks = 0u64;
     let mut last_tick: Option<u64> = None;
@@ -388,6 +393,9 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
             }
             last_tick = Some(k);
             let started = Instant::now();
+            if delay_ns.len() < delay_ns.capacity() {
+                delay_ns.push(ipc_types::wait::monotonic_ns().saturating_sub(world.published_ns));
+            }
 
             // Leader of tick k (published before the world), only with a leader edge.
             let leader = match &ports.leader {
@@ -538,7 +546,16 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
             }
             ticks += 1;
 
-            // Wait for the next world.
+            // Wait for the next world. Realtime: sleep until shortly before
+            // it is due (one tick after this one arrived), then poll, then
+            // block on the plant's wake-up event.
+            if cfg.mode == Mode::Realtime {
+                let due = started + tick_len;
+                let now = Instant::now();
+                if due > now + REALTIME_WAKE_AHEAD {
+                    std::thread::sleep(due - now - REALTIME_WAKE_AHEAD);
+                }
+            }
             let mut backoff = Backoff::new(policy);
             loop {
                 if newest_world(&ports, &mut world)? {
@@ -563,6 +580,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         ticks,
         links: ports.neighbours.iter().map(|n| n.link).collect(),
         step_us: percentiles_us(step_ns),
+        world_delay_us: percentiles_us(delay_ns),
     });
     drop(ports);
     drop(node);

@@ -136,8 +136,37 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
     if let Some(cpu) = cfg.cpu {
         pin_to_cpu(cpu);
     }
+    if cfg.mode == scenario::Mode::Realtime {
+        realtime_scheduling(cfg.rt_priority);
+    }
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
     Ok((cfg, events))
+}
+
+/// Realtime mode: timer slack of 1 µs (sleeps end on time) and, if asked
+/// and permitted, SCHED_FIFO at `priority` so that the tick deadlines win
+/// against ordinary load. Every realtime wait of safeswarm sleeps or blocks
+/// after a bounded poll, so a FIFO process never holds a core for long (and
+/// the kernel's RT throttling bounds it anyway).
+pub fn realtime_scheduling(priority: Option<i32>) {
+    // SAFETY: prctl/sched_setscheduler with plain integer arguments.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1000 as libc::c_ulong, 0, 0, 0);
+        if let Some(p) = priority {
+            let param = libc::sched_param {
+                sched_priority: p.clamp(1, 99),
+            };
+            if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) != 0 {
+                log(
+                    "realtime",
+                    &format!(
+                        "SCHED_FIFO {p} not permitted ({}); running with normal scheduling",
+                        std::io::Error::last_os_error()
+                    ),
+                );
+            }
+        }
+    }
 }
 
 /// Pin the calling thread (the process' main thread) to one CPU. Best effort.
@@ -158,7 +187,10 @@ pub fn pid_alive(pid: u32) -> bool {
     }
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
         Ok(s) => match s.rfind(')') {
-            Some(i) => !matches!(s[i + 1..].trim_start().chars().next(), Some('Z' | 'X' | 'x')),
+            Some(i) => !matches!(
+                s[i + 1..].trim_start().chars().next(),
+                Some('Z' | 'X' | 'x')
+            ),
             None => true,
         },
         Err(_) => false,

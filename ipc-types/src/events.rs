@@ -124,8 +124,13 @@ pub enum AgentEvent {
         links: Vec<LinkStaleness>,
         /// Controller step wall time, µs.
         step_us: Percentiles,
+        /// Plant publishes the world → this agent has received it, µs.
+        world_delay_us: Percentiles,
     },
-    Error { agent: usize, message: String },
+    Error {
+        agent: usize,
+        message: String,
+    },
 }
 
 /// Encode one event as a JSON line (with the trailing newline).

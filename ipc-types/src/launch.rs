@@ -113,7 +113,10 @@ pub fn owner_pid_of(name: &str) -> Option<u32> {
     let x = rest.find('x')?;
     let pid: u32 = rest[..x].parse().ok()?;
     let after = &rest[x + 1..];
-    let hex: String = after.chars().take_while(|c| c.is_ascii_hexdigit()).collect();
+    let hex: String = after
+        .chars()
+        .take_while(|c| c.is_ascii_hexdigit())
+        .collect();
     if hex.len() != 8 {
         return None;
     }
@@ -209,6 +212,9 @@ pub struct LaunchConfig {
     pub plant_pid: u32,
     /// Pin the process to this CPU (None: let the scheduler place it).
     pub cpu: Option<usize>,
+    /// Realtime mode: run under SCHED_FIFO with this priority (1–99) if the
+    /// system permits it (else normal scheduling, with a warning in the log).
+    pub rt_priority: Option<i32>,
 }
 
 impl LaunchConfig {
@@ -273,8 +279,14 @@ mod tests {
         let b = RunIds::new(4242);
         assert_ne!(a.run_id, b.run_id);
         assert_eq!(owner_pid_of(&a.run_id), Some(4242));
-        assert_eq!(owner_pid_of(&format!("{}abc.dynamic", a.iox_prefix)), Some(4242));
-        assert_eq!(run_id_of(&format!("{}foo", a.iox_prefix)).as_deref(), Some(a.run_id.as_str()));
+        assert_eq!(
+            owner_pid_of(&format!("{}abc.dynamic", a.iox_prefix)),
+            Some(4242)
+        );
+        assert_eq!(
+            run_id_of(&format!("{}foo", a.iox_prefix)).as_deref(),
+            Some(a.run_id.as_str())
+        );
         assert!(a.iox_prefix.ends_with('_'));
         assert!(a.iox_root.starts_with(IOX_ROOT_BASE));
         assert_eq!(owner_pid_of("iox2_something"), None);

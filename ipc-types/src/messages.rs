@@ -44,11 +44,14 @@ pub struct ObstacleMsg {
 /// a_i0 = 1 can see it).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("safeswarm::WorldMsg.v1")]
+#[type_name("safeswarm::WorldMsg.v2")]
 pub struct WorldMsg {
     pub tick: u64,
     /// t = k dt.
     pub t: f64,
+    /// CLOCK_MONOTONIC (ns) when the plant published this sample
+    /// (diagnostics: the agents measure their wake-up delay against it).
+    pub published_ns: u64,
     /// Number of valid entries in `followers`.
     pub n_followers: u32,
     /// Number of valid entries in `obstacles`.
@@ -62,6 +65,7 @@ impl Default for WorldMsg {
         Self {
             tick: 0,
             t: 0.0,
+            published_ns: 0,
             n_followers: 0,
             n_obstacles: 0,
             followers: [BodyState::default(); MAX_FOLLOWERS],

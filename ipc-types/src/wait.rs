@@ -29,10 +29,11 @@ impl WaitPolicy {
         spin_for: Duration::from_millis(5),
         nap: Duration::from_micros(200),
     };
-    /// Realtime agents between ticks: a short poll, then block on the wake
+    /// Realtime agents, once woken shortly before the next tick is due
+    /// (they sleep until then): poll for a while, then block on the wake
     /// event (the plant notifies every tick).
     pub const REALTIME_AGENT: WaitPolicy = WaitPolicy {
-        spin_for: Duration::from_micros(30),
+        spin_for: Duration::from_micros(400),
         nap: Duration::from_millis(3),
     };
     /// Set-up phases (connecting, waiting for readiness).
@@ -86,6 +87,20 @@ impl Backoff {
     pub fn idle_sleep(&mut self) {
         self.idle(std::thread::sleep)
     }
+}
+
+/// CLOCK_MONOTONIC in nanoseconds (the same clock in every process, so
+/// timestamps can be compared across processes).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid out-pointer.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// `sched_yield(2)`.

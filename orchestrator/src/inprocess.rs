@@ -20,14 +20,23 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 
-use agent::{AgentInput, Controller, LeaderView, NeighbourEstimate, ObstacleView, PeerView, V3};
-use plant::record::{AgentReport, Recorder, RunMetrics};
+use agent::inbox::Inbox;
+use agent::{AgentInput, Controller, LeaderView, ObstacleView, PeerView, V3};
+use plant::failsafe::{Failsafe, Status as FailsafeStatus};
+use plant::faultlog::{FaultLog, FaultReport};
+use plant::record::{AgentReport, FollowerStatus, Recorder, RunMetrics};
 use plant::{Plant, World};
-use scenario::Scenario;
+use scenario::{Corruption, FaultKind, Scenario};
 
 /// How an in-process run ended.
 pub struct InProcessOutcome {
     pub metrics: RunMetrics,
+    /// One report per scripted fault.
+    pub faults: Vec<FaultReport>,
+    /// What happened, in words (kills, restarts, followers cut off).
+    pub events: Vec<String>,
+    /// Commands the plant rejected (non-finite or outside U).
+    pub rejected_commands: u64,
     pub ticks_done: u64,
     /// False when stopped early by `stop`.
     pub completed: bool,
@@ -85,9 +94,34 @@ pub fn report_of(out: &agent::AgentOutput) -> AgentReport {
     }
 }
 
+/// Replace a corrupt agent's output by what the fault prescribes:
+/// (command the plant receives, estimate tick, χ, ς). `None` command: the
+/// command carries a stale tick and the plant discards it.
+pub fn corrupt_output(
+    how: Corruption,
+    k: u64,
+    out: &agent::AgentOutput,
+    u_max: &V3,
+) -> (Option<V3>, u64, V3, V3) {
+    match how {
+        Corruption::NonFinite => {
+            let nan = V3::repeat(f64::NAN);
+            (Some(nan), k, nan, nan)
+        }
+        Corruption::OutOfBounds => (Some(u_max * 10.0), k, out.chi, out.zeta),
+        Corruption::OutOfOrder => (None, k.saturating_sub(100), out.chi, out.zeta),
+    }
+}
+
 /// Run `scenario` in this process, writing `trajectory.csv` into `out_dir`.
 /// `progress(done, total)` is called every few thousand ticks; `stop` ends
 /// the run early (partial results).
+///
+/// Scripted faults act as in the multi-process runtime: a killed or stalled
+/// agent sends nothing (the plant applies the failsafe), a restarted one
+/// starts with a fresh controller and an empty inbox, a corrupt one sends
+/// what [`corrupt_output`] says, and link faults act in each receiver's
+/// [`Inbox`].
 pub fn run(
     scenario: &Scenario,
     out_dir: &Path,
@@ -101,17 +135,25 @@ pub fn run(
     let mut recorder = Recorder::new(scenario, BufWriter::with_capacity(1 << 20, csv))
         .context("starting the recorder")?;
     let mut plant = Plant::new(scenario);
-    let mut controllers: Vec<Controller> = (0..n).map(|i| Controller::new(scenario, i)).collect();
+    let mut controllers: Vec<Option<Controller>> =
+        (0..n).map(|i| Some(Controller::new(scenario, i))).collect();
+    let mut inboxes: Vec<Inbox> = (0..n).map(|i| Inbox::new(scenario, i)).collect();
     let neighbours: Vec<Vec<usize>> = (0..n).map(|i| scenario.graph.neighbours(i)).collect();
     let leader_edge: Vec<bool> = (0..n).map(|i| scenario.graph.has_leader_edge(i)).collect();
     let avoidance = scenario.safety.follower_avoidance;
+    let u_max = V3::from(scenario.safety.u_max);
+    let mut failsafe = Failsafe::new(scenario);
+    let mut faultlog = FaultLog::new(scenario);
+    let mut stalled = vec![false; n];
+    let mut corrupt: Vec<Option<Corruption>> = vec![None; n];
+    let mut cut_off = vec![false; n];
+    let mut events: Vec<String> = Vec::new();
 
-    // Estimates published at tick k-1 (None before anything was published).
-    let mut published: Vec<Option<(V3, V3)>> = vec![None; n];
-    let mut next_published: Vec<Option<(V3, V3)>> = vec![None; n];
+    // Estimates sent this tick: (from, sent tick, χ, ς).
+    let mut sent: Vec<(usize, u64, V3, V3)> = Vec::with_capacity(n);
     let mut reports: Vec<Option<AgentReport>> = vec![None; n];
-    let mut inputs: Vec<V3> = vec![V3::zeros(); n];
-    let mut nb_buf: Vec<NeighbourEstimate> = Vec::with_capacity(n);
+    let mut applied: Vec<V3> = vec![V3::zeros(); n];
+    let mut status: Vec<FollowerStatus> = vec![FollowerStatus::Ok; n];
 
     let started = Instant::now();
     let mut done = 0u64;
@@ -120,46 +162,113 @@ pub fn run(
         if stop.load(Ordering::Relaxed) {
             break;
         }
+        for f in &scenario.faults {
+            let t = k as f64 * scenario.dt;
+            if f.start_tick == k {
+                match f.kind {
+                    FaultKind::Kill { agent } => {
+                        controllers[agent] = None;
+                        events.push(format!("t={t:.3} follower {}: killed", agent + 1));
+                    }
+                    FaultKind::Stall { agent } => stalled[agent] = true,
+                    FaultKind::Corrupt { agent, how } => corrupt[agent] = Some(how),
+                    _ => {}
+                }
+            }
+            if f.end_tick == Some(k) {
+                match f.kind {
+                    FaultKind::Kill { agent } => {
+                        controllers[agent] = Some(Controller::new(scenario, agent));
+                        inboxes[agent].clear();
+                        events.push(format!("t={t:.3} follower {}: restarted", agent + 1));
+                    }
+                    FaultKind::Stall { agent } => stalled[agent] = false,
+                    FaultKind::Corrupt { agent, .. } => corrupt[agent] = None,
+                    _ => {}
+                }
+            }
+        }
         let world = plant.world();
         let leader = LeaderView {
             p: world.leader.p,
             v: world.leader.v,
         };
         let all_obstacles = obstacle_views(&world);
+        sent.clear();
         for i in 0..n {
             let me = world.followers[i];
-            nb_buf.clear();
-            for &j in &neighbours[i] {
-                if let Some((chi, zeta)) = published[j] {
-                    nb_buf.push(NeighbourEstimate { id: j, chi, zeta });
+            let mut command = None;
+            let mut stale = false;
+            reports[i] = None;
+            if let (Some(ctrl), false) = (controllers[i].as_mut(), stalled[i]) {
+                let nb = inboxes[i].current(k);
+                stale = nb.len() < neighbours[i].len();
+                // At tick 0 nobody has published yet: not a loss.
+                let lost = k > 0 && !leader_edge[i] && nb.is_empty() && !neighbours[i].is_empty();
+                if lost != cut_off[i] {
+                    events.push(if lost {
+                        format!(
+                            "t={:.3} follower {}: no path to the leader (every neighbour silent); predicting with its own estimate",
+                            world.t,
+                            i + 1
+                        )
+                    } else {
+                        format!("t={:.3} follower {}: hears a neighbour again", world.t, i + 1)
+                    });
                 }
+                cut_off[i] = lost;
+                // The controller applies the sensing radius itself.
+                let peers = if avoidance {
+                    peer_views(&world, i)
+                } else {
+                    Vec::new()
+                };
+                let input = AgentInput {
+                    tick: k,
+                    t: world.t,
+                    p: me.p,
+                    v: me.v,
+                    leader: leader_edge[i].then_some(leader),
+                    neighbours: nb,
+                    obstacles: &all_obstacles,
+                    peers: &peers,
+                };
+                let out = ctrl.step(&input);
+                let (cmd, tick_sent, chi, zeta) = match corrupt[i] {
+                    Some(how) => corrupt_output(how, k, &out, &u_max),
+                    None => (Some(out.u), k, out.chi, out.zeta),
+                };
+                command = cmd;
+                sent.push((i, tick_sent, chi, zeta));
+                let mut report = report_of(&out);
+                if let Some(u) = cmd {
+                    report.u = u;
+                }
+                reports[i] = Some(report);
             }
-            // The controller applies the sensing radius itself.
-            let peers = if avoidance {
-                peer_views(&world, i)
+            let (u, fs) = failsafe.apply(i, k, command, &me.v);
+            applied[i] = u;
+            status[i] = if controllers[i].is_none() {
+                FollowerStatus::Dead
             } else {
-                Vec::new()
+                match fs {
+                    FailsafeStatus::Hold => FollowerStatus::Hold,
+                    FailsafeStatus::Brake => FollowerStatus::Brake,
+                    FailsafeStatus::Ok if stale => FollowerStatus::Stale,
+                    FailsafeStatus::Ok => FollowerStatus::Ok,
+                }
             };
-            let input = AgentInput {
-                tick: k,
-                t: world.t,
-                p: me.p,
-                v: me.v,
-                leader: leader_edge[i].then_some(leader),
-                neighbours: &nb_buf,
-                obstacles: &all_obstacles,
-                peers: &peers,
-            };
-            let out = controllers[i].step(&input);
-            inputs[i] = out.u;
-            next_published[i] = Some((out.chi, out.zeta));
-            reports[i] = Some(report_of(&out));
+        }
+        for &(from, tick_sent, chi, zeta) in &sent {
+            for &j in &neighbours[from] {
+                inboxes[j].receive(from, tick_sent, chi, zeta);
+            }
         }
         recorder
-            .record(&world, &plant, &reports)
+            .record_full(&world, &plant, &reports, Some(&applied), Some(&status))
             .context("writing trajectory.csv")?;
-        std::mem::swap(&mut published, &mut next_published);
-        plant.step(&inputs);
+        faultlog.observe(&world, &status);
+        plant.step(&applied);
         done = k + 1;
         if done % stride == 0 {
             progress(done, total);
@@ -169,6 +278,9 @@ pub fn run(
     let metrics = recorder.finish().context("finishing trajectory.csv")?;
     Ok(InProcessOutcome {
         metrics,
+        faults: faultlog.finish(),
+        events,
+        rejected_commands: failsafe.rejected().iter().sum(),
         ticks_done: done,
         completed: done == total,
         wall_s: started.elapsed().as_secs_f64(),

@@ -59,6 +59,25 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Measure the per-tick communication cost: iceoryx2 against Unix domain
+    /// sockets and in-process threads, side by side, for several swarm sizes.
+    Bench {
+        /// Swarm sizes, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
+        agents: Vec<usize>,
+        /// Ticks per measurement.
+        #[arg(long, default_value_t = 20_000)]
+        ticks: u64,
+        /// Output directory (default runs/bench-<UTC timestamp>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// No progress lines.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// One process of a benchmark (started by `bench`, configured on stdin).
+    #[command(hide = true)]
+    BenchNode,
     /// Validate a scenario file and print what it describes.
     Check {
         scenario: PathBuf,
@@ -81,6 +100,27 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Bench {
+            agents,
+            ticks,
+            out,
+            quiet,
+        } => {
+            let out_dir = out.unwrap_or_else(|| rundir::default_dir("bench"));
+            let table = orchestrator::bench::run(&orchestrator::bench::BenchOptions {
+                agents,
+                ticks,
+                out_dir: out_dir.clone(),
+                quiet,
+            })?;
+            print!("{table}");
+            println!("wrote {}", out_dir.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::BenchNode => {
+            orchestrator::bench::node_main()?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Check { scenario, set } => {
             let s = scenario::load_with(&scenario, &set)?;
             println!(
@@ -148,6 +188,10 @@ fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool,
     let (metrics, info) = if in_process {
         let o = inprocess::run(s, dir, |done, _| bar.set_position(done), &stop)?;
         let ending = if o.completed { Ending::Completed } else { Ending::Interrupted };
+        let mut extra = serde_json::Map::new();
+        extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
+        extra.insert("events".into(), serde_json::to_value(&o.events)?);
+        extra.insert("rejected_commands".into(), serde_json::json!(o.rejected_commands));
         let info = RunInfo {
             scenario: s,
             mode: "in-process",
@@ -158,7 +202,7 @@ fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool,
             agent_pids: vec![],
             missed_ticks: 0,
             latency_us: Percentiles::default(),
-            extra: Default::default(),
+            extra,
         };
         (o.metrics, info)
     } else {

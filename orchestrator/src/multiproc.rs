@@ -58,6 +58,9 @@ pub struct MultiOptions {
     pub stop: Option<Arc<AtomicBool>>,
     /// Pin each process to a CPU (plant on 0, agents spread over the rest).
     pub pin_cpus: bool,
+    /// Realtime mode: SCHED_FIFO priority of the plant and the agents
+    /// (default 10; `None` = normal scheduling). Ignored in lockstep.
+    pub rt_priority: Option<i32>,
 }
 
 impl MultiOptions {
@@ -69,6 +72,7 @@ impl MultiOptions {
             progress: None,
             stop: None,
             pin_cpus: false,
+            rt_priority: Some(10),
         }
     }
 }
@@ -130,6 +134,8 @@ pub struct MultiOutcome {
     pub dead_agents: Vec<DeadAgent>,
     /// Controller step time per agent, µs (sorted by agent).
     pub agent_step_us: Vec<Percentiles>,
+    /// Per agent: plant publishes the world → the agent has it, µs.
+    pub agent_world_delay_us: Vec<Percentiles>,
     /// CPU use per process.
     pub processes: Vec<ProcessUsage>,
     /// Spawn to first tick, ms.
@@ -173,6 +179,10 @@ impl MultiOutcome {
         m.insert("iceoryx2_services".into(), v(to_value(&self.wiring)));
         m.insert("dead_agents".into(), v(to_value(&self.dead_agents)));
         m.insert("agent_step_us".into(), v(to_value(&self.agent_step_us)));
+        m.insert(
+            "agent_world_delay_us".into(),
+            v(to_value(&self.agent_world_delay_us)),
+        );
         m.insert("process_usage".into(), v(to_value(&self.processes)));
         m.insert("latency_us_detail".into(), v(to_value(self.latency_us)));
         m.insert("setup_ms".into(), json!(self.setup_ms));
@@ -236,7 +246,11 @@ pub fn check_scenario(s: &Scenario) -> Result<()> {
         );
     }
     if s.ticks() == 0 {
-        bail!("the scenario has no ticks (duration {} s, dt {} s)", s.duration, s.dt);
+        bail!(
+            "the scenario has no ticks (duration {} s, dt {} s)",
+            s.duration,
+            s.dt
+        );
     }
     Ok(())
 }
@@ -256,6 +270,7 @@ struct Collected {
     connections: Vec<Option<AgentConnections>>,
     links: Vec<Vec<LinkStaleness>>,
     step_us: Vec<Percentiles>,
+    world_delay_us: Vec<Percentiles>,
     errors: Vec<String>,
 }
 
@@ -284,7 +299,16 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
                 .context("installing a signal handler")?,
         );
     }
-    let result = supervise(scenario, &mut opts, &run_ids, &plant_exe, &agent_exe, &log_dir, &interrupted, n);
+    let result = supervise(
+        scenario,
+        &mut opts,
+        &run_ids,
+        &plant_exe,
+        &agent_exe,
+        &log_dir,
+        &interrupted,
+        n,
+    );
     for id in sig_ids {
         signal_hook::low_level::unregister(id);
     }
@@ -326,7 +350,9 @@ fn supervise(
 ) -> Result<MultiOutcome> {
     let started = Instant::now();
     let me = std::process::id();
-    let n_cpus = std::thread::available_parallelism().map(|x| x.get()).unwrap_or(1);
+    let n_cpus = std::thread::available_parallelism()
+        .map(|x| x.get())
+        .unwrap_or(1);
     let out_dir = std::fs::canonicalize(&opts.out_dir).unwrap_or_else(|_| opts.out_dir.clone());
     let base = LaunchConfig {
         protocol: PROTOCOL_VERSION,
@@ -337,17 +363,33 @@ fn supervise(
         out_dir,
         orchestrator_pid: me,
         plant_pid: 0,
-        cpu: if opts.pin_cpus { cpu_for(0, n_cpus) } else { None },
+        cpu: if opts.pin_cpus {
+            cpu_for(0, n_cpus)
+        } else {
+            None
+        },
+        rt_priority: opts.rt_priority,
     };
     let (tx, rx) = crossbeam_channel::unbounded::<Line>();
     let mut procs: Vec<ChildProc> = Vec::with_capacity(n + 1);
-    procs.push(ChildProc::spawn("plant", plant_exe, &base, log_dir, 0, tx.clone())?);
+    procs.push(ChildProc::spawn(
+        "plant",
+        plant_exe,
+        &base,
+        log_dir,
+        0,
+        tx.clone(),
+    )?);
     let plant_pid = procs[0].pid;
     for i in 0..n {
         let cfg = LaunchConfig {
             role: Role::Agent(i as u32),
             plant_pid,
-            cpu: if opts.pin_cpus { cpu_for(i + 1, n_cpus) } else { None },
+            cpu: if opts.pin_cpus {
+                cpu_for(i + 1, n_cpus)
+            } else {
+                None
+            },
             ..base.clone()
         };
         let name = ipc_types::agent_node_name(i);
@@ -369,6 +411,7 @@ fn supervise(
         connections: vec![None; n],
         links: vec![Vec::new(); n],
         step_us: vec![Percentiles::default(); n],
+        world_delay_us: vec![Percentiles::default(); n],
         errors: Vec::new(),
     };
     let mut stop: Option<StopReason> = None;
@@ -488,9 +531,15 @@ fn supervise(
                 pid: p.pid,
                 user_s: u,
                 sys_s: s,
-                cpu_percent: if wall_s > 0.0 { 100.0 * (u + s) / wall_s } else { 0.0 },
+                cpu_percent: if wall_s > 0.0 {
+                    100.0 * (u + s) / wall_s
+                } else {
+                    0.0
+                },
                 max_rss_kb: r.map(|r| r.max_rss_kb).unwrap_or(0),
-                exit: r.map(|r| r.exit.to_string()).unwrap_or_else(|| "unknown".into()),
+                exit: r
+                    .map(|r| r.exit.to_string())
+                    .unwrap_or_else(|| "unknown".into()),
             }
         })
         .collect();
@@ -500,7 +549,9 @@ fn supervise(
         Some(s) => s,
         None => match &done {
             Some(d) if d.completed => StopReason::Completed,
-            Some(d) => StopReason::ChildFailed(format!("the plant stopped early: {}", d.stop_cause)),
+            Some(d) => {
+                StopReason::ChildFailed(format!("the plant stopped early: {}", d.stop_cause))
+            }
             None => StopReason::ChildFailed(format!(
                 "the plant exited without reporting{}",
                 col.errors
@@ -529,6 +580,7 @@ fn supervise(
         wiring: col.wiring,
         dead_agents: d.map(|d| d.dead_agents.clone()).unwrap_or_default(),
         agent_step_us: col.step_us,
+        agent_world_delay_us: col.world_delay_us,
         processes,
         setup_ms: col.setup_ms,
         loop_wall_s: d.map(|d| d.loop_wall_s).unwrap_or(0.0),
@@ -554,7 +606,9 @@ fn handle_line(slot: usize, line: &str, col: &mut Collected, opts: &mut MultiOpt
             Ok(PlantEvent::AgentDead(_)) => {}
             Ok(PlantEvent::Done(d)) => col.done = Some(*d),
             Ok(PlantEvent::Error { message }) => col.errors.push(format!("plant: {message}")),
-            Err(e) => col.errors.push(format!("plant: unreadable report ({e}): {}", line.trim())),
+            Err(e) => col
+                .errors
+                .push(format!("plant: unreadable report ({e}): {}", line.trim())),
         }
     } else {
         let i = slot - 1;
@@ -564,18 +618,21 @@ fn handle_line(slot: usize, line: &str, col: &mut Collected, opts: &mut MultiOpt
                 agent,
                 links,
                 step_us,
+                world_delay_us,
                 ..
             }) if agent < n => {
                 col.links[agent] = links;
                 col.step_us[agent] = step_us;
+                col.world_delay_us[agent] = world_delay_us;
             }
             Ok(AgentEvent::Error { agent, message }) => {
                 col.errors.push(format!("agent-{agent}: {message}"))
             }
             Ok(_) => {}
-            Err(e) => col
-                .errors
-                .push(format!("agent-{i}: unreadable report ({e}): {}", line.trim())),
+            Err(e) => col.errors.push(format!(
+                "agent-{i}: unreadable report ({e}): {}",
+                line.trim()
+            )),
         }
     }
 }
@@ -608,7 +665,10 @@ mod tests {
     fn drive() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
         let mut s = scenario::load(&path).expect("paper scenario");
-        s.duration = std::env::var("SS_DURATION").ok().and_then(|d| d.parse().ok()).unwrap_or(2.0);
+        s.duration = std::env::var("SS_DURATION")
+            .ok()
+            .and_then(|d| d.parse().ok())
+            .unwrap_or(2.0);
         let mode = match std::env::var("SS_MODE").as_deref() {
             Ok("realtime") => Mode::Realtime,
             _ => Mode::Lockstep,
@@ -625,6 +685,8 @@ mod tests {
         println!("connections {:#?}", r.connections);
         println!("wiring {:#?}", r.wiring);
         println!("links {:?}", r.link_staleness);
+        println!("world delay {:?}", r.agent_world_delay_us);
+        println!("step {:?}", r.agent_step_us);
         println!("leftovers {:?} swept {:?}", r.leftovers, r.swept_stale_runs);
     }
 }

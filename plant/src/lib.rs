@@ -16,6 +16,8 @@
 
 #![warn(missing_docs)]
 
+pub mod failsafe;
+pub mod faultlog;
 pub mod disturbance;
 pub mod dynamics;
 pub mod leader;

@@ -25,6 +25,7 @@ use std::collections::VecDeque;
 use std::fs::File;
 use std::io::BufWriter;
 use std::process::ExitCode;
+use std::sync::mpsc::{sync_channel, SyncSender};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
@@ -216,6 +217,81 @@ fn report_of(c: &CommandMsg) -> AgentReport {
     }
 }
 
+/// Where recorded ticks go. Lockstep records inline (deterministic, no extra
+/// thread competing for the 2 cores); realtime hands ticks to a recorder
+/// thread at normal priority, so that file-system stalls (writing
+/// `trajectory.csv`) never delay a tick. Same recorder, same rows.
+enum RecordSink {
+    Inline(Box<Recorder<BufWriter<File>>>),
+    Thread {
+        tx: Option<SyncSender<(World, Vec<Option<AgentReport>>)>>,
+        handle: std::thread::JoinHandle<Result<RunMetrics>>,
+    },
+}
+
+impl RecordSink {
+    /// `plant` is a copy of the initial plant: the recorder only uses it for
+    /// the true disturbance Θ_i(t), a function of the scenario and t.
+    fn thread(mut rec: Recorder<BufWriter<File>>, plant: Plant) -> Result<Self> {
+        let (tx, rx) = sync_channel::<(World, Vec<Option<AgentReport>>)>(1 << 16);
+        let handle = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || -> Result<RunMetrics> {
+                // Back to normal scheduling (the plant thread may be SCHED_FIFO).
+                // SAFETY: sched_setscheduler on the calling thread.
+                unsafe {
+                    let param = libc::sched_param { sched_priority: 0 };
+                    libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+                }
+                while let Ok((w, r)) = rx.recv() {
+                    rec.record(&w, &plant, &r)
+                        .context("writing trajectory.csv")?;
+                }
+                rec.finish().context("finishing trajectory.csv")
+            })
+            .context("starting the recorder thread")?;
+        Ok(RecordSink::Thread {
+            tx: Some(tx),
+            handle,
+        })
+    }
+
+    fn record(
+        &mut self,
+        world: &World,
+        plant: &Plant,
+        reports: &[Option<AgentReport>],
+    ) -> Result<()> {
+        match self {
+            RecordSink::Inline(r) => r
+                .record(world, plant, reports)
+                .context("writing trajectory.csv"),
+            RecordSink::Thread { tx, .. } => {
+                let ok = tx
+                    .as_ref()
+                    .is_some_and(|t| t.send((world.clone(), reports.to_vec())).is_ok());
+                if ok {
+                    Ok(())
+                } else {
+                    bail!("the recorder thread stopped")
+                }
+            }
+        }
+    }
+
+    fn finish(self) -> Result<RunMetrics> {
+        match self {
+            RecordSink::Inline(r) => r.finish().context("finishing trajectory.csv"),
+            RecordSink::Thread { mut tx, handle } => {
+                drop(tx.take());
+                handle
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?
+            }
+        }
+    }
+}
+
 /// Commands outstanding for one published tick.
 struct TickTrack {
     tick: u64,
@@ -277,13 +353,6 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
     let mode = cfg.mode;
     let total = sc.ticks();
     let setup_started = Instant::now();
-    if mode == Mode::Realtime {
-        // Timer slack 1 µs: the tick deadlines are met by sleeping.
-        // SAFETY: prctl with an integer argument.
-        unsafe {
-            libc::prctl(libc::PR_SET_TIMERSLACK, 1000u64, 0, 0, 0);
-        }
-    }
 
     let iox = cfg.run.iox_config()?;
     let node = NodeBuilder::new()
@@ -300,9 +369,13 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
     let csv_path = cfg.out_dir.join("trajectory.csv");
     let csv =
         File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
-    let mut recorder = Recorder::new(sc, BufWriter::with_capacity(1 << 20, csv))
+    let recorder = Recorder::new(sc, BufWriter::with_capacity(1 << 20, csv))
         .context("starting the recorder")?;
     let mut plant = Plant::new(sc);
+    let mut recorder = match mode {
+        Mode::Lockstep => RecordSink::Inline(Box::new(recorder)),
+        Mode::Realtime => RecordSink::thread(recorder, plant.clone())?,
+    };
     let mut live = Liveness::new(cfg);
 
     // ---- wait until every agent is connected --------------------------------
@@ -414,7 +487,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
     if let Some(w) = &ports.wake {
         let _ = w.notify();
     }
-    let metrics = recorder.finish().context("finishing trajectory.csv")?;
+    let metrics = recorder.finish()?;
     events.send(&Event::Progress {
         tick: ticks_done,
         total,
@@ -523,6 +596,7 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
         .map_err(|e| port_err("leader send", e))?;
     world_msg(world, msg);
     let t = Instant::now();
+    msg.published_ns = wait::monotonic_ns();
     ports
         .world
         .send_copy(*msg)
@@ -553,7 +627,7 @@ fn lockstep(
     cfg: &LaunchConfig,
     ports: &Ports,
     plant: &mut Plant,
-    recorder: &mut Recorder<BufWriter<File>>,
+    recorder: &mut RecordSink,
     agents: &mut [AgentState],
     stats: &mut Stats,
     live: &mut Liveness,
@@ -633,9 +707,7 @@ fn lockstep(
                 }
             }
         }
-        recorder
-            .record(&world, plant, &reports)
-            .context("writing trajectory.csv")?;
+        recorder.record(&world, plant, &reports)?;
         plant.step(&inputs);
         progress(k + 1, total, events);
     }
@@ -647,7 +719,7 @@ fn realtime(
     cfg: &LaunchConfig,
     ports: &Ports,
     plant: &mut Plant,
-    recorder: &mut Recorder<BufWriter<File>>,
+    recorder: &mut RecordSink,
     agents: &mut [AgentState],
     stats: &mut Stats,
     live: &mut Liveness,
@@ -667,7 +739,8 @@ fn realtime(
     let start = Instant::now() + Duration::from_millis(1);
     for k in 0..total {
         let deadline = start + dt.mul_f64(k as f64);
-        wait::sleep_until(deadline, Duration::from_micros(80));
+        // Sleeps overshoot by ~40–110 µs on this VM class: poll the last 200 µs.
+        wait::sleep_until(deadline, Duration::from_micros(200));
         let late = Instant::now().saturating_duration_since(deadline);
         stats.max_lateness = stats.max_lateness.max(late);
         if late > dt {
@@ -744,9 +817,7 @@ fn realtime(
         if missed {
             stats.missed_ticks += 1;
         }
-        recorder
-            .record(&world, plant, &reports)
-            .context("writing trajectory.csv")?;
+        recorder.record(&world, plant, &reports)?;
         plant.step(&inputs);
         progress(k + 1, total, events);
     }

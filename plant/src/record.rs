@@ -7,7 +7,8 @@
 //!
 //! # `trajectory.csv`
 //!
-//! Header [`CSV_HEADER`]: `tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min`.
+//! Header [`CSV_HEADER`]: `tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status`
+//! (DESIGN.md's columns plus `status`, see [`FollowerStatus`]).
 //! One row per follower for every recorded tick k with `k % decimation == 0`.
 //!
 //! - `agent` is the 1-based follower number of the paper (follower `i` in code is `i + 1`).
@@ -36,7 +37,8 @@ use serde::{Deserialize, Serialize};
 use std::io::Write;
 
 /// The exact first line of `trajectory.csv` (without the newline).
-pub const CSV_HEADER: &str = "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min";
+pub const CSV_HEADER: &str =
+    "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status";
 
 /// Tracking error below which the formation counts as settled (m).
 pub const TRACKING_SETTLE_M: f64 = 0.1;
@@ -79,6 +81,36 @@ impl QpOutcome {
     }
 }
 
+
+/// A follower's status at one tick, as written in trajectory.csv.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FollowerStatus {
+    /// Its controller's command of this tick was applied.
+    Ok,
+    /// Command applied, but at least one neighbour is silent (its estimate
+    /// older than `runtime.neighbour_stale_ticks`) or, for a follower with
+    /// no path to the leader left, predicting with its own estimate.
+    Stale,
+    /// No valid command: the plant holds the last valid one.
+    Hold,
+    /// No valid command for longer than the timeout: braking to hover.
+    Brake,
+    /// The agent process is dead (the plant applies hold, then brake).
+    Dead,
+}
+
+impl FollowerStatus {
+    /// The CSV word: `ok`, `stale`, `hold`, `brake`, `dead`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FollowerStatus::Ok => "ok",
+            FollowerStatus::Stale => "stale",
+            FollowerStatus::Hold => "hold",
+            FollowerStatus::Brake => "brake",
+            FollowerStatus::Dead => "dead",
+        }
+    }
+}
 /// Diagnostics an agent sends with its command (plain data).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AgentReport {
@@ -407,6 +439,21 @@ impl<W: Write> Recorder<W> {
         plant: &Plant,
         reports: &[Option<AgentReport>],
     ) -> Result<(), RecordError> {
+        self.record_full(world, plant, reports, None, None)
+    }
+
+    /// [`Recorder::record`] with what the plant applied: `applied[i]` is the
+    /// input integrated for follower i (its command, or the failsafe's) and
+    /// `status[i]` the follower's status (written in the `status` column).
+    /// `None` means "the report's u" and "ok".
+    pub fn record_full(
+        &mut self,
+        world: &World,
+        plant: &Plant,
+        reports: &[Option<AgentReport>],
+        applied: Option<&[V3]>,
+        status: Option<&[FollowerStatus]>,
+    ) -> Result<(), RecordError> {
         let shape = |what, expected, got| {
             if expected == got {
                 Ok(())
@@ -515,10 +562,18 @@ impl<W: Write> Recorder<W> {
                 }
             };
 
+            let u = match applied.and_then(|a| a.get(i)) {
+                Some(a) if a.iter().all(|c| c.is_finite()) => *a,
+                _ => u,
+            };
+            let st = status
+                .and_then(|s| s.get(i))
+                .copied()
+                .unwrap_or(FollowerStatus::Ok);
             if write_rows {
                 writeln!(
                     self.csv,
-                    "{},{:.6},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
+                    "{},{:.6},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
                     world.tick,
                     t,
                     i + 1,
@@ -535,7 +590,8 @@ impl<W: Write> Recorder<W> {
                     un.y,
                     un.z,
                     err,
-                    h_min
+                    h_min,
+                    st.as_str()
                 )?;
                 self.rows_written += 1;
             }

@@ -131,6 +131,8 @@ pub fn scenario_with(n: usize, dt: f64, substeps: u32) -> Scenario {
         runtime: Runtime {
             agent_timeout_ticks: 1000,
             neighbour_stale_ticks: 100,
+            brake_gain: 1.0,
         },
+        faults: Vec::new(),
     }
 }

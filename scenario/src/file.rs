@@ -99,7 +99,8 @@ pub const DEFAULT_SLACK_WEIGHT: f64 = 1e4;
 pub const DEFAULT_FOLLOWER_RADIUS: f64 = 1.0;
 pub const DEFAULT_RUNTIME: Runtime = Runtime {
     agent_timeout_ticks: 50,
-    neighbour_stale_ticks: 20,
+    neighbour_stale_ticks: 100,
+    brake_gain: 1.0,
 };
 pub const DEFAULT_MASS: f64 = 1.0;
 pub const DEFAULT_DAMPING: Vec3 = [0.01, 0.01, 0.01];
@@ -134,6 +135,8 @@ struct FileScenario {
     safety: SafetySection,
     #[serde(default)]
     runtime: RuntimeSection,
+    #[serde(default)]
+    faults: Vec<crate::faults::FaultSection>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -317,6 +320,7 @@ struct SafetySection {
 struct RuntimeSection {
     agent_timeout_ticks: Option<u32>,
     neighbour_stale_ticks: Option<u32>,
+    brake_gain: Option<f64>,
 }
 
 /// `x = 15` (same on every axis) or `x = [15, 15, 10]`.
@@ -364,7 +368,7 @@ impl<'de> Deserialize<'de> for ScalarOrVec3 {
 // Error context
 // ---------------------------------------------------------------------------
 
-struct Ctx<'a> {
+pub(crate) struct Ctx<'a> {
     text: &'a str,
     origin: &'a str,
     doc: &'a Item,
@@ -410,18 +414,18 @@ impl Ctx<'_> {
         self.error_at(kind, span.start, path.to_string(), message)
     }
 
-    fn invalid(&self, path: &str, message: impl Into<String>) -> ScenarioError {
+    pub(crate) fn invalid(&self, path: &str, message: impl Into<String>) -> ScenarioError {
         self.at(Kind::Invalid, path, message)
     }
 
     /// An error about a whole table or array element that is present (no
     /// "default" note).
-    fn invalid_here(&self, path: &str, message: impl Into<String>) -> ScenarioError {
+    pub(crate) fn invalid_here(&self, path: &str, message: impl Into<String>) -> ScenarioError {
         let (span, _) = locate(self.doc, &split_path(path));
         self.error_at(Kind::Invalid, span.start, path.to_string(), message.into())
     }
 
-    fn syntax(&self, path: &str, message: impl Into<String>) -> ScenarioError {
+    pub(crate) fn syntax(&self, path: &str, message: impl Into<String>) -> ScenarioError {
         let (span, _) = locate(self.doc, &split_path(path));
         self.error_at(Kind::Syntax, span.start, path.to_string(), message.into())
     }
@@ -816,6 +820,11 @@ fn resolve(ctx: &Ctx<'_>, f: FileScenario) -> Result<Scenario, ScenarioError> {
         neighbour_stale_ticks: r
             .neighbour_stale_ticks
             .unwrap_or(DEFAULT_RUNTIME.neighbour_stale_ticks),
+        brake_gain: ctx.positive(
+            "runtime.brake_gain",
+            r.brake_gain.unwrap_or(DEFAULT_RUNTIME.brake_gain),
+            "failsafe braking gain in 1/s",
+        )?,
     };
     if runtime.agent_timeout_ticks < 1 {
         return Err(ctx.invalid("runtime.agent_timeout_ticks", "must be ≥ 1; got 0"));
@@ -823,6 +832,8 @@ fn resolve(ctx: &Ctx<'_>, f: FileScenario) -> Result<Scenario, ScenarioError> {
     if runtime.neighbour_stale_ticks < 1 {
         return Err(ctx.invalid("runtime.neighbour_stale_ticks", "must be ≥ 1; got 0"));
     }
+
+    let faults = crate::faults::resolve(ctx, &f.faults, &graph, followers.len(), dt, duration)?;
 
     // Initial state inside a safety set: h(x0) < 0 (32), Theorem 2 needs h(x0) ≥ 0.
     for (i, fo) in followers.iter().enumerate() {
@@ -884,6 +895,7 @@ fn resolve(ctx: &Ctx<'_>, f: FileScenario) -> Result<Scenario, ScenarioError> {
         disturbance_observer: dog,
         safety,
         runtime,
+        faults,
     })
 }
 

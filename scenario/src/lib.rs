@@ -8,6 +8,7 @@
 //! The file format is documented in `scenario/FORMAT.md` (and in the
 //! source of the private `file` module).
 
+mod faults;
 mod file;
 mod locate;
 pub mod overrides;

@@ -44,6 +44,8 @@ pub struct Scenario {
     pub disturbance_observer: DoGains,
     pub safety: Safety,
     pub runtime: Runtime,
+    /// Scripted faults, sorted by start tick (empty: a healthy run).
+    pub faults: Vec<Fault>,
 }
 
 impl Scenario {
@@ -284,4 +286,68 @@ pub struct Runtime {
     /// An agent drops a neighbour from its observer sums when its newest
     /// estimate is older than this many ticks.
     pub neighbour_stale_ticks: u32,
+    /// Failsafe of a UAV whose agent stopped answering: after the hold
+    /// (the last command, for `agent_timeout_ticks`), brake to hover with
+    /// u = clamp(−Γv − brake_gain·v, U) (1/s).
+    pub brake_gain: f64,
+}
+
+/// A scripted fault (`[[faults]]` in the file), resolved to ticks.
+/// Followers are 0-based here. A directed link `from → to` carries the
+/// estimates that `to` receives from `from`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fault {
+    /// First tick the fault is in effect.
+    pub start_tick: u64,
+    /// Last tick + 1 (None: until the end of the run; a kill without restart).
+    pub end_tick: Option<u64>,
+    pub kind: FaultKind,
+}
+
+/// What is broken, and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum FaultKind {
+    /// SIGKILL the agent process; with `end_tick`, start it again fresh then
+    /// (restart policy).
+    Kill { agent: usize },
+    /// SIGSTOP the agent for the duration, then SIGCONT.
+    Stall { agent: usize },
+    /// Deliver each estimate on these links `ticks` ticks late.
+    Delay { links: Vec<(usize, usize)>, ticks: u32 },
+    /// Lose each estimate on these links with probability `probability`
+    /// (seeded generator: the same scenario drops the same messages).
+    Drop {
+        links: Vec<(usize, usize)>,
+        probability: f64,
+        seed: u64,
+    },
+    /// Cut these links for the duration.
+    Partition { links: Vec<(usize, usize)> },
+    /// The agent sends invalid commands/estimates for the duration.
+    Corrupt { agent: usize, how: Corruption },
+}
+
+/// How a corrupt agent misbehaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Corruption {
+    /// NaN in its command and estimate.
+    NonFinite,
+    /// A command far outside the input box U.
+    OutOfBounds,
+    /// Messages stamped with an old tick.
+    OutOfOrder,
+}
+
+impl FaultKind {
+    /// Short name as in the file (`kill`, `stall`, ...).
+    pub fn name(&self) -> &'static str {
+        match self {
+            FaultKind::Kill { .. } => "kill",
+            FaultKind::Stall { .. } => "stall",
+            FaultKind::Delay { .. } => "delay",
+            FaultKind::Drop { .. } => "drop",
+            FaultKind::Partition { .. } => "partition",
+            FaultKind::Corrupt { .. } => "corrupt",
+        }
+    }
 }

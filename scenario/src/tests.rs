@@ -216,7 +216,8 @@ fn paper_toml_has_the_papers_values() {
         s.runtime,
         Runtime {
             agent_timeout_ticks: 50,
-            neighbour_stale_ticks: 20
+            neighbour_stale_ticks: 100,
+            brake_gain: 1.0
         }
     );
 }

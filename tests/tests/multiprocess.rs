@@ -33,7 +33,12 @@ fn assert_completed(o: &mut Orch, n_agents: usize) -> Value {
     let mut all: BTreeSet<u32> = agents.iter().copied().collect();
     all.insert(plant);
     all.insert(o.pid);
-    assert_eq!(all.len(), n_agents + 2, "pids not distinct: plant {plant}, agents {agents:?}, orchestrator {}", o.pid);
+    assert_eq!(
+        all.len(),
+        n_agents + 2,
+        "pids not distinct: plant {plant}, agents {agents:?}, orchestrator {}",
+        o.pid
+    );
     assert!(!all.contains(&0));
     let mut ps = agents.clone();
     ps.push(plant);
@@ -45,10 +50,18 @@ fn assert_completed(o: &mut Orch, n_agents: usize) -> Value {
 fn lockstep_matches_in_process_bit_for_bit() {
     let _g = serial();
     let d = tmp();
-    let mut inproc = Orch::up(&paper(), &d.path().join("inproc"), &["--in-process", "--duration", "5"]);
+    let mut inproc = Orch::up(
+        &paper(),
+        &d.path().join("inproc"),
+        &["--in-process", "--duration", "5"],
+    );
     let st = inproc.wait(RUN_TIMEOUT);
     assert!(st.success(), "in-process run failed:\n{}", inproc.output());
-    let mut multi = Orch::up(&paper(), &d.path().join("multi"), &["--mode", "lockstep", "--duration", "5"]);
+    let mut multi = Orch::up(
+        &paper(),
+        &d.path().join("multi"),
+        &["--mode", "lockstep", "--duration", "5"],
+    );
     let s = assert_completed(&mut multi, 4);
     assert_eq!(s["mode"], "lockstep");
     assert_eq!(s["ticks"]["count"], 5000, "{s}");
@@ -56,7 +69,11 @@ fn lockstep_matches_in_process_bit_for_bit() {
     let b = multi.trajectory();
     assert!(a.len() > 1000, "trajectory too short ({} bytes)", a.len());
     if a != b {
-        let first = a.iter().zip(&b).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
+        let first = a
+            .iter()
+            .zip(&b)
+            .position(|(x, y)| x != y)
+            .unwrap_or(a.len().min(b.len()));
         let line = a[..first].iter().filter(|&&c| c == b'\n').count() + 1;
         panic!(
             "trajectory.csv differs from --in-process (sizes {} vs {}), first at line {line}",
@@ -67,7 +84,10 @@ fn lockstep_matches_in_process_bit_for_bit() {
     // The round-trip latency is reported.
     let lat = &s["ticks"]["latency_us"];
     for k in ["p50", "p99", "p999"] {
-        assert!(lat[k].as_f64().is_some_and(|v| v > 0.0), "latency {k} missing: {lat}");
+        assert!(
+            lat[k].as_f64().is_some_and(|v| v > 0.0),
+            "latency {k} missing: {lat}"
+        );
     }
     assert!(lat["p50"].as_f64() <= lat["p99"].as_f64());
 }
@@ -77,8 +97,16 @@ fn lockstep_runs_are_deterministic_and_concurrent_runs_isolated() {
     let _g = serial();
     let d = tmp();
     // Two runs started at the same time, in different directories.
-    let mut a = Orch::up(&paper(), &d.path().join("a"), &["--mode", "lockstep", "--duration", "3"]);
-    let mut b = Orch::up(&paper(), &d.path().join("b"), &["--mode", "lockstep", "--duration", "3"]);
+    let mut a = Orch::up(
+        &paper(),
+        &d.path().join("a"),
+        &["--mode", "lockstep", "--duration", "3"],
+    );
+    let mut b = Orch::up(
+        &paper(),
+        &d.path().join("b"),
+        &["--mode", "lockstep", "--duration", "3"],
+    );
     let sa = assert_completed(&mut a, 4);
     let sb = assert_completed(&mut b, 4);
     assert_eq!(sa["ticks"]["count"], 3000);
@@ -92,7 +120,10 @@ fn lockstep_runs_are_deterministic_and_concurrent_runs_isolated() {
         ca["iceoryx2"]["prefix"], cb["iceoryx2"]["prefix"],
         "the two runs shared an iceoryx2 prefix"
     );
-    assert!(a.trajectory() == b.trajectory(), "two lockstep runs wrote different trajectories");
+    assert!(
+        a.trajectory() == b.trajectory(),
+        "two lockstep runs wrote different trajectories"
+    );
 }
 
 /// `connections.json` of a finished run.
@@ -107,9 +138,11 @@ fn nodes_of(s: &Value, service_suffix: &str) -> BTreeSet<String> {
     let list = s["iceoryx2_services"]
         .as_array()
         .unwrap_or_else(|| panic!("no iceoryx2_services in connections.json: {s}"));
-    let svc = list
-        .iter()
-        .find(|e| e["service"].as_str().is_some_and(|n| n.ends_with(service_suffix)));
+    let svc = list.iter().find(|e| {
+        e["service"]
+            .as_str()
+            .is_some_and(|n| n.ends_with(service_suffix))
+    });
     svc.map(|e| {
         e["nodes"]
             .as_array()
@@ -155,12 +188,22 @@ fn assert_wiring_matches(s: &Value, sc: &scenario::Scenario) {
             .iter()
             .map(|v| v.as_u64().expect("id") as usize)
             .collect();
-        assert_eq!(nb, sc.graph.neighbours(i), "agent {i} estimate subscriptions");
+        assert_eq!(
+            nb,
+            sc.graph.neighbours(i),
+            "agent {i} estimate subscriptions"
+        );
         let est_subs: BTreeSet<usize> = subscribed
             .iter()
-            .filter_map(|x| x.rsplit_once("/estimate/").and_then(|(_, j)| j.parse().ok()))
+            .filter_map(|x| {
+                x.rsplit_once("/estimate/")
+                    .and_then(|(_, j)| j.parse().ok())
+            })
             .collect();
-        assert_eq!(est_subs, sc.graph.neighbours(i).into_iter().collect::<BTreeSet<_>>());
+        assert_eq!(
+            est_subs,
+            sc.graph.neighbours(i).into_iter().collect::<BTreeSet<_>>()
+        );
         if linked {
             leader_nodes.insert(format!("agent-{i}"));
         }
@@ -172,9 +215,17 @@ fn assert_wiring_matches(s: &Value, sc: &scenario::Scenario) {
             .map(|j| format!("agent-{j}"))
             .collect();
         expect.insert(format!("agent-{i}"));
-        assert_eq!(nodes_of(s, &format!("/estimate/{i}")), expect, "nodes of estimate/{i}");
+        assert_eq!(
+            nodes_of(s, &format!("/estimate/{i}")),
+            expect,
+            "nodes of estimate/{i}"
+        );
     }
-    assert_eq!(nodes_of(s, "/leader"), leader_nodes, "nodes of the leader service");
+    assert_eq!(
+        nodes_of(s, "/leader"),
+        leader_nodes,
+        "nodes of the leader service"
+    );
 }
 
 #[test]
@@ -182,7 +233,11 @@ fn the_topology_is_the_wiring() {
     let _g = serial();
     let d = tmp();
     let sc = scenario::load(&paper()).expect("paper scenario");
-    let mut o = Orch::up(&paper(), &d.path().join("paper"), &["--mode", "lockstep", "--duration", "0.5"]);
+    let mut o = Orch::up(
+        &paper(),
+        &d.path().join("paper"),
+        &["--mode", "lockstep", "--duration", "0.5"],
+    );
     assert_completed(&mut o, 4);
     let s = connections_json(&o);
     assert_wiring_matches(&s, &sc);
@@ -202,7 +257,11 @@ fn the_topology_is_the_wiring() {
     );
     let sc2 = scenario::load(&edited).expect("edited scenario");
     assert_ne!(sc.graph.neighbours(1), sc2.graph.neighbours(1));
-    let mut o2 = Orch::up(&edited, &d.path().join("edited"), &["--mode", "lockstep", "--duration", "0.5"]);
+    let mut o2 = Orch::up(
+        &edited,
+        &d.path().join("edited"),
+        &["--mode", "lockstep", "--duration", "0.5"],
+    );
     assert_completed(&mut o2, 4);
     let s2 = connections_json(&o2);
     assert_wiring_matches(&s2, &sc2);
@@ -216,12 +275,21 @@ fn ctrl_c_stops_every_process_and_marks_partial_results() {
     let _g = serial();
     let d = tmp();
     let mut o = Orch::up(&paper(), &d.path().join("run"), &["--mode", "lockstep"]);
-    assert!(o.wait_for_children(4, Duration::from_secs(20)), "children did not start:\n{}", o.output());
+    assert!(
+        o.wait_for_children(4, Duration::from_secs(20)),
+        "children did not start:\n{}",
+        o.output()
+    );
     std::thread::sleep(Duration::from_millis(800));
     let kids = o.note_children();
     o.signal(libc::SIGINT);
     let st = o.wait(Duration::from_secs(20));
-    assert_eq!(exit_code(&st), Some(130), "exit status after SIGINT: {st}\n{}", o.output());
+    assert_eq!(
+        exit_code(&st),
+        Some(130),
+        "exit status after SIGINT: {st}\n{}",
+        o.output()
+    );
     let s = o.summary();
     assert_eq!(s["complete"], false, "{s}");
     assert_eq!(s["ending"], "interrupted");
@@ -239,7 +307,11 @@ fn a_killed_orchestrator_takes_its_children_down_and_the_next_run_cleans_up() {
     let _g = serial();
     let d = tmp();
     let mut o = Orch::up(&paper(), &d.path().join("run"), &["--mode", "lockstep"]);
-    assert!(o.wait_for_children(4, Duration::from_secs(20)), "children did not start:\n{}", o.output());
+    assert!(
+        o.wait_for_children(4, Duration::from_secs(20)),
+        "children did not start:\n{}",
+        o.output()
+    );
     std::thread::sleep(Duration::from_millis(500));
     let kids = o.note_children();
     assert_eq!(kids.len(), 5, "children {kids:?}");
@@ -248,7 +320,10 @@ fn a_killed_orchestrator_takes_its_children_down_and_the_next_run_cleans_up() {
     let t = Instant::now();
     let gone = wait_until(Duration::from_secs(5), || kids.iter().all(|&k| !alive(k)));
     let took = t.elapsed();
-    assert!(gone, "children still alive 5 s after the orchestrator was killed");
+    assert!(
+        gone,
+        "children still alive 5 s after the orchestrator was killed"
+    );
     assert!(
         took < Duration::from_millis(1500),
         "children took {took:?} to exit after the orchestrator died"
@@ -256,10 +331,17 @@ fn a_killed_orchestrator_takes_its_children_down_and_the_next_run_cleans_up() {
     let _ = o.wait(Duration::from_secs(5));
 
     // The next run removes what the killed one left.
-    let mut next = Orch::up(&paper(), &d.path().join("next"), &["--mode", "lockstep", "--duration", "0.2"]);
+    let mut next = Orch::up(
+        &paper(),
+        &d.path().join("next"),
+        &["--mode", "lockstep", "--duration", "0.2"],
+    );
     assert_completed(&mut next, 4);
     let left = run_files(dead_pid);
-    assert!(left.is_empty(), "files of the killed run survived the next run: {left:?}");
+    assert!(
+        left.is_empty(),
+        "files of the killed run survived the next run: {left:?}"
+    );
 }
 
 #[test]
@@ -267,7 +349,11 @@ fn a_crashed_agent_ends_the_run_cleanly() {
     let _g = serial();
     let d = tmp();
     let mut o = Orch::up(&paper(), &d.path().join("run"), &["--mode", "lockstep"]);
-    assert!(o.wait_for_children(4, Duration::from_secs(20)), "children did not start:\n{}", o.output());
+    assert!(
+        o.wait_for_children(4, Duration::from_secs(20)),
+        "children did not start:\n{}",
+        o.output()
+    );
     std::thread::sleep(Duration::from_millis(500));
     let kids = o.note_children();
     let victim = *kids
@@ -279,12 +365,20 @@ fn a_crashed_agent_ends_the_run_cleanly() {
         libc::kill(victim as libc::pid_t, libc::SIGKILL);
     }
     let st = o.wait(Duration::from_secs(30));
-    assert_eq!(exit_code(&st), Some(3), "exit status after an agent crash: {st}\n{}", o.output());
+    assert_eq!(
+        exit_code(&st),
+        Some(3),
+        "exit status after an agent crash: {st}\n{}",
+        o.output()
+    );
     let s = o.summary();
     assert_eq!(s["ending"], "child-failed", "{s}");
     assert_eq!(s["complete"], false);
     let why = s["failure"].as_str().unwrap_or_default();
-    assert!(why.contains("agent-") && why.contains(&victim.to_string()), "failure: {why}");
+    assert!(
+        why.contains("agent-") && why.contains(&victim.to_string()),
+        "failure: {why}"
+    );
     let (plant, agents) = pids(&s);
     assert!(agents.contains(&victim));
     let mut ps = agents;
@@ -298,7 +392,11 @@ fn thirty_two_followers_run_in_lockstep() {
     let _g = serial();
     let d = tmp();
     let sc = common::repo().join("scenarios/swarm32.toml");
-    let mut o = Orch::up(&sc, &d.path().join("swarm32"), &["--mode", "lockstep", "--duration", "0.3"]);
+    let mut o = Orch::up(
+        &sc,
+        &d.path().join("swarm32"),
+        &["--mode", "lockstep", "--duration", "0.3"],
+    );
     let s = assert_completed(&mut o, 32);
     assert_eq!(s["agents"], 32);
     assert_eq!(s["ticks"]["count"], 300);
@@ -308,17 +406,29 @@ fn thirty_two_followers_run_in_lockstep() {
 fn realtime_runs_on_the_wall_clock_and_counts_deadlines() {
     let _g = serial();
     let d = tmp();
-    let mut o = Orch::up(&paper(), &d.path().join("rt"), &["--mode", "realtime", "--duration", "2"]);
+    let mut o = Orch::up(
+        &paper(),
+        &d.path().join("rt"),
+        &["--mode", "realtime", "--duration", "2"],
+    );
     let t = Instant::now();
     let s = assert_completed(&mut o, 4);
     let wall = t.elapsed();
     assert_eq!(s["mode"], "realtime");
     assert_eq!(s["ticks"]["count"], 2000);
     // 2000 ticks of 1 ms on the wall clock cannot take less than 2 s.
-    assert!(wall >= Duration::from_secs(2), "realtime run took only {wall:?}");
+    assert!(
+        wall >= Duration::from_secs(2),
+        "realtime run took only {wall:?}"
+    );
     let missed = s["ticks"]["missed"].as_u64().expect("ticks.missed");
     assert!(missed <= 2000, "missed {missed}");
-    assert!(s["realtime"]["missed_per_agent"].as_array().is_some_and(|a| a.len() == 4), "{s}");
+    assert!(
+        s["realtime"]["missed_per_agent"]
+            .as_array()
+            .is_some_and(|a| a.len() == 4),
+        "{s}"
+    );
     assert!(
         s["link_staleness"].as_array().is_some_and(|l| l.len() == 6),
         "per-link staleness: {}",
@@ -333,7 +443,11 @@ fn realtime_runs_on_the_wall_clock_and_counts_deadlines() {
 fn realtime_30s_at_1khz_misses_at_most_0_1_percent() {
     let _g = serial();
     let d = tmp();
-    let mut o = Orch::up(&paper(), &d.path().join("rt30"), &["--mode", "realtime", "--duration", "30"]);
+    let mut o = Orch::up(
+        &paper(),
+        &d.path().join("rt30"),
+        &["--mode", "realtime", "--duration", "30"],
+    );
     let s = assert_completed(&mut o, 4);
     let missed = s["ticks"]["missed"].as_u64().expect("ticks.missed");
     eprintln!("missed {missed} of 30000; usage {}", s["process_usage"]);
@@ -355,7 +469,13 @@ fn lockstep_paper_within_twice_the_in_process_wall_time() {
     let mut m = Orch::up(&paper(), &d.path().join("multi"), &["--mode", "lockstep"]);
     let s = assert_completed(&mut m, 4);
     let t_multi = t.elapsed();
-    eprintln!("in-process {t_in:?}, lockstep {t_multi:?}, latency {}", s["ticks"]["latency_us"]);
+    eprintln!(
+        "in-process {t_in:?}, lockstep {t_multi:?}, latency {}",
+        s["ticks"]["latency_us"]
+    );
     assert!(i.trajectory() == m.trajectory());
-    assert!(t_multi <= 2 * t_in, "lockstep {t_multi:?} > 2 x in-process {t_in:?}");
+    assert!(
+        t_multi <= 2 * t_in,
+        "lockstep {t_multi:?} > 2 x in-process {t_in:?}"
+    );
 }

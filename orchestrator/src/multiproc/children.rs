@@ -101,7 +101,13 @@ impl ChildProc {
         unsafe {
             cmd.pre_exec(move || {
                 libc::setpgid(0, 0);
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0);
+                libc::prctl(
+                    libc::PR_SET_PDEATHSIG,
+                    libc::SIGTERM as libc::c_ulong,
+                    0,
+                    0,
+                    0,
+                );
                 // The parent may have died before prctl took effect.
                 if libc::getppid() as u32 != parent {
                     libc::_exit(111);
@@ -184,7 +190,8 @@ impl ChildProc {
         let mut status: libc::c_int = 0;
         // SAFETY: zeroed rusage is a valid out-parameter.
         let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-        let r = unsafe { libc::wait4(self.pid as libc::pid_t, &mut status, libc::WNOHANG, &mut ru) };
+        let r =
+            unsafe { libc::wait4(self.pid as libc::pid_t, &mut status, libc::WNOHANG, &mut ru) };
         if r == self.pid as libc::pid_t {
             let exit = if libc::WIFEXITED(status) {
                 Exit::Code(libc::WEXITSTATUS(status))

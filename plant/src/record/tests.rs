@@ -94,12 +94,12 @@ fn header_and_row_format() {
     let l = lines(&buf);
     assert_eq!(
         l[0],
-        "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min"
+        "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status"
     );
     assert_eq!(
         l[1],
         "0,0.000000,1,3.000000,0.000000,-4.000000,0.250000,-0.500000,1.000000,\
-         0.500000,-1.250000,2.000000,1.000000,2.000000,3.000000,5.000000,24.000000"
+         0.500000,-1.250000,2.000000,1.000000,2.000000,3.000000,5.000000,24.000000,ok"
     );
     assert_eq!(l.len(), 2);
 }
@@ -118,7 +118,7 @@ fn missing_and_non_finite_inputs_and_no_obstacles() {
     let l = lines(&buf);
     let f1: Vec<&str> = l[1].split(',').collect();
     let f2: Vec<&str> = l[2].split(',').collect();
-    assert_eq!(f1.len(), 17);
+    assert_eq!(f1.len(), 18);
     assert_eq!(&f1[9..15], ["0.000000"; 6]); // no report: u = u_n = 0
     assert_eq!(&f2[9..12], ["0.000000"; 3]); // rejected u: the plant applies 0
     assert_eq!(f2[12], "NaN"); // u_n as sent
@@ -508,4 +508,25 @@ fn csv_is_byte_identical_for_identical_runs() {
     assert_eq!(lines(&a).len(), 1 + 29 * 4);
     assert_eq!(ma.safety.min_h_per_agent_obstacle.len(), 4);
     assert_eq!(ma.safety.min_h_per_agent_obstacle[0].len(), 6);
+}
+
+#[test]
+fn applied_input_and_status_are_written() {
+    let sc = tiny(2, &[], 1, 10.0);
+    let plant = Plant::new(&sc);
+    let mut buf = Vec::new();
+    let mut rec = Recorder::new(&sc, &mut buf).expect("recorder");
+    let w = world(&sc, 0, &[[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]);
+    let applied = [V3::new(0.25, 0.5, 0.75), V3::new(-1.0, 0.0, 1.0)];
+    let status = [FollowerStatus::Hold, FollowerStatus::Dead];
+    rec.record_full(&w, &plant, &[None, None], Some(&applied), Some(&status))
+        .expect("record");
+    rec.finish().expect("finish");
+    let l = lines(&buf);
+    let f1: Vec<&str> = l[1].split(',').collect();
+    let f2: Vec<&str> = l[2].split(',').collect();
+    assert_eq!(&f1[9..12], ["0.250000", "0.500000", "0.750000"]);
+    assert_eq!(f1[17], "hold");
+    assert_eq!(&f2[9..12], ["-1.000000", "0.000000", "1.000000"]);
+    assert_eq!(f2[17], "dead");
 }

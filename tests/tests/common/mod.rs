@@ -248,7 +248,11 @@ impl Orch {
     pub fn summary(&self) -> Value {
         let p = self.out.join("summary.json");
         let text = std::fs::read_to_string(&p).unwrap_or_else(|e| {
-            panic!("{}: {e}; orchestrator output:\n{}", p.display(), self.output())
+            panic!(
+                "{}: {e}; orchestrator output:\n{}",
+                p.display(),
+                self.output()
+            )
         });
         serde_json::from_str(&text).expect("summary.json is JSON")
     }

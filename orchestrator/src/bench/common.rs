@@ -1,0 +1,236 @@
+//! Bookkeeping shared by every transport: the plant's open ticks (round trip
+//! and missed deadlines) and the agent's per-tick work (take in the
+//! neighbours' estimates, run the trivial controller, time it).
+
+use hdrhistogram::Histogram;
+use ipc_types::{CommandMsg, LeaderMsg, WorldMsg};
+
+use super::proto::{self, now_ns, HistData, NodeReport, TimedEstimate};
+
+/// One published tick whose commands are not all in yet.
+#[derive(Debug, Clone)]
+struct Open {
+    tick: u64,
+    published_ns: u64,
+    got: Vec<bool>,
+    remaining: usize,
+}
+
+/// The plant's view of the ticks in flight (realtime: a command may arrive
+/// after the next tick was published; up to 4 ticks are kept open).
+pub struct Tracks {
+    n: usize,
+    warmup: u64,
+    open: std::collections::VecDeque<Open>,
+    pub round_trip: Histogram<u64>,
+    /// Newest command tick per agent.
+    pub latest: Vec<Option<u64>>,
+    pub missed: u64,
+    pub overruns: u64,
+}
+
+impl Tracks {
+    pub fn new(n: usize, warmup: u64) -> Self {
+        Self {
+            n,
+            warmup,
+            open: std::collections::VecDeque::with_capacity(5),
+            round_trip: proto::histogram(),
+            latest: vec![None; n],
+            missed: 0,
+            overruns: 0,
+        }
+    }
+
+    /// Tick `tick` was published at `published_ns`.
+    pub fn publish(&mut self, tick: u64, published_ns: u64) {
+        while self.open.len() >= 4 {
+            self.open.pop_front();
+        }
+        self.open.push_back(Open {
+            tick,
+            published_ns,
+            got: vec![false; self.n],
+            remaining: self.n,
+        });
+    }
+
+    /// A command arrived (at `now`, CLOCK_MONOTONIC ns).
+    pub fn command(&mut self, c: &CommandMsg, now: u64) {
+        let i = c.agent as usize;
+        if i >= self.n {
+            return;
+        }
+        if self.latest[i].is_none_or(|l| c.tick > l) {
+            self.latest[i] = Some(c.tick);
+        }
+        if let Some(o) = self.open.iter_mut().find(|o| o.tick == c.tick) {
+            if !o.got[i] {
+                o.got[i] = true;
+                o.remaining -= 1;
+                if o.remaining == 0 && o.tick >= self.warmup {
+                    let _ = self
+                        .round_trip
+                        .record(now.saturating_sub(o.published_ns).max(1));
+                }
+            }
+        }
+    }
+
+    /// Commands of `tick` still outstanding.
+    pub fn outstanding(&self, tick: u64) -> usize {
+        self.open
+            .iter()
+            .find(|o| o.tick == tick)
+            .map(|o| o.remaining)
+            .unwrap_or(0)
+    }
+
+    /// Realtime, at the deadline after tick `k`: count a missed tick if some
+    /// agent's tick-k command is not in.
+    pub fn deadline(&mut self, k: u64) {
+        if k >= self.warmup && self.latest.iter().any(|l| l.is_none_or(|t| t < k)) {
+            self.missed += 1;
+        }
+    }
+
+    pub fn report(&self, ticks: u64, loop_s: f64) -> NodeReport {
+        NodeReport {
+            ticks,
+            round_trip: HistData::of(&self.round_trip),
+            missed: self.missed,
+            overruns: self.overruns,
+            loop_s,
+            ..Default::default()
+        }
+    }
+}
+
+/// One agent's per-tick work, identical for every transport.
+pub struct AgentCore {
+    pub i: usize,
+    warmup: u64,
+    pub leader: Option<LeaderMsg>,
+    /// Newest estimate per neighbour (by position in the neighbour list).
+    nb: Vec<Option<TimedEstimate>>,
+    /// Estimates received since the last tick began (not yet timed).
+    fresh: Vec<TimedEstimate>,
+    nb_buf: Vec<TimedEstimate>,
+    link: Histogram<u64>,
+    compute: Histogram<u64>,
+    pub ticks: u64,
+}
+
+impl AgentCore {
+    pub fn new(i: usize, degree: usize, warmup: u64) -> Self {
+        Self {
+            i,
+            warmup,
+            leader: None,
+            nb: vec![None; degree],
+            fresh: Vec::with_capacity(4 * degree.max(1)),
+            nb_buf: Vec::with_capacity(degree),
+            link: proto::histogram(),
+            compute: proto::histogram(),
+            ticks: 0,
+        }
+    }
+
+    /// An estimate from the neighbour at position `slot` was taken in.
+    #[inline]
+    pub fn estimate(&mut self, slot: usize, e: TimedEstimate) {
+        if let Some(s) = self.nb.get_mut(slot) {
+            if s.is_none_or(|o| e.est.tick > o.est.tick) {
+                *s = Some(e);
+            }
+            self.fresh.push(e);
+        }
+    }
+
+    /// The leader's state of this tick arrived.
+    #[inline]
+    pub fn leader(&mut self, l: LeaderMsg) {
+        if self.leader.is_none_or(|o| l.tick >= o.tick) {
+            self.leader = Some(l);
+        }
+    }
+
+    /// Tick `world.tick`: time the estimates taken in, run the controller.
+    /// Returns the estimate to publish (its `sent_ns` is set by the caller
+    /// right before sending) and the command.
+    #[inline]
+    pub fn step(&mut self, world: &WorldMsg) -> (TimedEstimate, CommandMsg) {
+        let k = world.tick;
+        let t_in = now_ns();
+        for e in self.fresh.drain(..) {
+            if e.est.tick >= self.warmup {
+                let _ = self.link.record(t_in.saturating_sub(e.sent_ns).max(1));
+            }
+        }
+        self.nb_buf.clear();
+        self.nb_buf.extend(self.nb.iter().flatten().copied());
+        let c0 = now_ns();
+        let leader = if proto::has_leader_edge(self.i) {
+            self.leader.as_ref()
+        } else {
+            None
+        };
+        let (est, mut cmd) = proto::trivial_agent(self.i, world, leader, &self.nb_buf);
+        let c1 = now_ns();
+        let step = c1.saturating_sub(c0);
+        cmd.step_ns = step;
+        if k >= self.warmup {
+            let _ = self.compute.record(step.max(1));
+        }
+        self.ticks += 1;
+        (TimedEstimate { est, sent_ns: 0 }, cmd)
+    }
+
+    pub fn report(&self) -> NodeReport {
+        NodeReport {
+            ticks: self.ticks,
+            link: HistData::of(&self.link),
+            compute: HistData::of(&self.compute),
+            ..Default::default()
+        }
+    }
+}
+
+/// True if process `pid` is alive (not a zombie).
+pub fn alive(pid: u32) -> bool {
+    ipc_types::child::pid_alive(pid)
+}
+
+/// The parent (the orchestrator) and, for agents, the plant are still there.
+pub struct Watch {
+    orchestrator: u32,
+    plant: u32,
+    last: u64,
+}
+
+impl Watch {
+    pub fn new(orchestrator: u32, plant: u32) -> Self {
+        Self {
+            orchestrator,
+            plant,
+            last: now_ns(),
+        }
+    }
+    /// Checks at most every 10 ms; Err when a peer is gone.
+    pub fn check(&mut self) -> anyhow::Result<()> {
+        let now = now_ns();
+        if now.saturating_sub(self.last) < 10_000_000 {
+            return Ok(());
+        }
+        self.last = now;
+        // SAFETY: no preconditions.
+        let ppid = unsafe { libc::getppid() } as u32;
+        if ppid != self.orchestrator {
+            anyhow::bail!("the orchestrator is gone");
+        }
+        if self.plant != 0 && !alive(self.plant) {
+            anyhow::bail!("the plant is gone");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,121 @@
+//! `orchestrator bench` end to end on a tiny run: 1 and 2 agents, 500
+//! lockstep ticks, every transport. Checks bench.json's schema, that every
+//! percentile is finite and ordered, and that no shared-memory file of the
+//! run remains.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn pcts_ok(v: &Value, what: &str) {
+    let keys = ["p50", "p90", "p99", "p999", "max"];
+    let xs: Vec<f64> = keys
+        .iter()
+        .map(|k| {
+            v[k].as_f64()
+                .unwrap_or_else(|| panic!("{what}.{k} missing or not a number: {v}"))
+        })
+        .collect();
+    for (k, x) in keys.iter().zip(&xs) {
+        assert!(x.is_finite() && *x > 0.0, "{what}.{k} = {x}");
+    }
+    for w in xs.windows(2) {
+        assert!(w[0] <= w[1], "{what} percentiles not ordered: {xs:?}");
+    }
+}
+
+fn shm_files_of(pid: u32) -> Vec<String> {
+    let prefix = format!("ss{pid}x");
+    let mut v = Vec::new();
+    for dir in ["/dev/shm", "/tmp/safeswarm-iox2"] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if name.starts_with(&prefix) {
+                    v.push(format!("{dir}/{name}"));
+                }
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn tiny_bench_writes_a_valid_report_and_cleans_up() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
+        .args(["bench", "--agents", "1,2", "--ticks", "500", "--quiet", "--out"])
+        .arg(out.path())
+        .env("SAFESWARM_BENCH_MODES", "lockstep")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start orchestrator bench");
+    let pid = child.id();
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("orchestrator bench did not finish within 180 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut err);
+    }
+    assert!(status.success(), "orchestrator bench failed: {status}\n{err}");
+
+    let text = std::fs::read_to_string(out.path().join("bench.json")).expect("bench.json");
+    let doc: Value = serde_json::from_str(&text).expect("bench.json is JSON");
+    let m = &doc["machine"];
+    assert!(m["cpus"].as_u64().is_some_and(|c| c >= 1), "machine.cpus: {m}");
+    assert!(m["model"].is_string() && m["kernel"].is_string(), "machine: {m}");
+    assert!(doc["command"].as_str().is_some_and(|c| c.contains("bench")));
+    let p = &doc["payload_bytes"];
+    for k in ["world", "estimate", "command"] {
+        assert!(p[k].as_u64().is_some_and(|b| b > 0), "payload_bytes.{k}: {p}");
+    }
+    let per_tick = p["per_tick"].as_array().expect("payload_bytes.per_tick");
+    assert_eq!(per_tick.len(), 2);
+
+    let results = doc["results"].as_array().expect("results");
+    // 2 sizes x 1 mode x 4 transports.
+    assert_eq!(results.len(), 8, "{results:#?}");
+    let mut seen = std::collections::BTreeSet::new();
+    for r in results {
+        let t = r["transport"].as_str().expect("transport");
+        assert!(["iceoryx2", "iceoryx2-event", "uds", "in-process"].contains(&t), "{t}");
+        assert_eq!(r["mode"], "lockstep");
+        let n = r["agents"].as_u64().expect("agents");
+        assert!(n == 1 || n == 2);
+        assert_eq!(r["status"], "ok", "{r:#}");
+        assert!(r["ticks"].as_u64().is_some_and(|k| k > 0 && k <= 500));
+        pcts_ok(&r["round_trip_us"], &format!("{t}/{n} round_trip_us"));
+        pcts_ok(&r["compute_us"], &format!("{t}/{n} compute_us"));
+        if n == 2 {
+            pcts_ok(&r["link_us"], &format!("{t}/{n} link_us"));
+        } else {
+            assert!(r["link_us"].is_null(), "one agent has no neighbour link: {r:#}");
+        }
+        assert_eq!(r["leftover_files"].as_array().map(|v| v.len()), Some(0));
+        seen.insert((t.to_string(), n));
+    }
+    assert_eq!(seen.len(), 8, "every (transport, size) once");
+
+    let md = std::fs::read_to_string(out.path().join("bench.md")).expect("bench.md");
+    assert!(md.contains("| iceoryx2 | lockstep | 2 |"), "{md}");
+    let png = std::fs::read(out.path().join("bench.png")).expect("bench.png");
+    assert!(png.len() > 1000 && png.starts_with(b"\x89PNG"));
+
+    let left = shm_files_of(pid);
+    assert!(left.is_empty(), "files of the run left behind: {left:?}");
+    assert!(Path::new("/dev/shm").exists());
+}
