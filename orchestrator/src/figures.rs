@@ -50,21 +50,43 @@ fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("plotting: {e:?}")
 }
 
-/// Draw every figure into `dir` (created by the caller).
-pub fn draw_all(scenario: &Scenario, metrics: &RunMetrics, dir: &Path) -> Result<()> {
+/// A fault interval to shade: start and end (None: to the end) in seconds.
+pub type FaultSpan = (f64, Option<f64>);
+
+/// Draw every figure into `dir` (created by the caller). Fault intervals
+/// are shaded grey in the time plots (Figs. 4–6).
+pub fn draw_all(
+    scenario: &Scenario,
+    metrics: &RunMetrics,
+    faults: &[FaultSpan],
+    dir: &Path,
+) -> Result<()> {
     register_font();
     let s = &metrics.series;
     if s.t.len() < 2 {
         return Ok(());
     }
+    let end = *s.t.last().unwrap_or(&0.0);
+    let spans: Vec<(f64, f64)> = faults
+        .iter()
+        .map(|&(a, b)| (a, b.unwrap_or(end).min(end)))
+        .filter(|(a, b)| b > a)
+        .collect();
     trajectories(scenario, s, &dir.join("fig2_trajectories.png"))?;
     if !s.obstacle_radius.is_empty() {
         snapshots(s, &dir.join("fig3_avoidance.png"))?;
-        barrier(s, &dir.join("fig5_barrier_h.png"))?;
+        barrier(s, &spans, &dir.join("fig5_barrier_h.png"))?;
     }
-    tracking(s, &dir.join("fig4_tracking_error.png"))?;
-    control(s, &dir.join("fig6_control_input.png"))?;
+    tracking(s, &spans, &dir.join("fig4_tracking_error.png"))?;
+    control(s, &spans, &dir.join("fig6_control_input.png"))?;
     Ok(())
+}
+
+/// Grey bands over the fault intervals, from `lo` to `hi` on the y axis.
+fn fault_bands(spans: &[(f64, f64)], lo: f64, hi: f64) -> impl Iterator<Item = Rectangle<(f64, f64)>> + '_ {
+    spans
+        .iter()
+        .map(move |&(a, b)| Rectangle::new([(a, lo), (b, hi)], BLACK.mix(0.12).filled()))
 }
 
 fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -314,13 +336,16 @@ fn draw_snapshot(
 
 /// Fig. 4: tracking error per follower, with the intervals where the safety
 /// filter modified the input shaded.
-fn tracking(s: &PlotSeries, path: &Path) -> Result<()> {
+fn tracking(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
     let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (t0, t1) = (s.t[0], *s.t.last().unwrap_or(&1.0));
     let (_, e1) = bounds(s.err.iter().flatten().copied());
     let mut chart = ChartBuilder::on(&root)
-        .caption("tracking error |p_i - (p_0 + p_i*)| (Fig. 4)", ("sans-serif", 24))
+        .caption(
+            "tracking error |p_i - (p_0 + p_i*)| (Fig. 4; red: safety filter active, grey: faults)",
+            ("sans-serif", 22),
+        )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
@@ -340,6 +365,7 @@ fn tracking(s: &PlotSeries, path: &Path) -> Result<()> {
                 .map(|(a, b)| Rectangle::new([(a, 0.0), (b, top)], RED.mix(0.15).filled())),
         )
         .map_err(err)?;
+    chart.draw_series(fault_bands(spans, 0.0, top)).map_err(err)?;
     for (i, e) in s.err.iter().enumerate() {
         let c = colour(i);
         chart
@@ -360,7 +386,7 @@ fn tracking(s: &PlotSeries, path: &Path) -> Result<()> {
 
 /// Fig. 5: h_ij(t) per obstacle, one panel each, every follower a line.
 /// The y axis is clipped so the approach to h = 0 stays visible.
-fn barrier(s: &PlotSeries, path: &Path) -> Result<()> {
+fn barrier(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
     let m = s.obstacle_radius.len();
     let cols = m.clamp(1, 3);
     let rows = m.div_ceil(cols);
@@ -392,6 +418,7 @@ fn barrier(s: &PlotSeries, path: &Path) -> Result<()> {
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(err)?;
+        chart.draw_series(fault_bands(spans, lo, cap)).map_err(err)?;
         chart
             .draw_series(LineSeries::new(vec![(t0, 0.0), (t1, 0.0)], RED.stroke_width(1)))
             .map_err(err)?;
@@ -411,7 +438,7 @@ fn barrier(s: &PlotSeries, path: &Path) -> Result<()> {
 
 /// Fig. 6: applied input u (solid) against the nominal u_n (thin), per
 /// follower (rows) and axis (columns).
-fn control(s: &PlotSeries, path: &Path) -> Result<()> {
+fn control(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
     let n = s.u.len().min(8);
     let root = BitMapBackend::new(path, (1500, 260 * n as u32 + 40)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -445,6 +472,7 @@ fn control(s: &PlotSeries, path: &Path) -> Result<()> {
                 .label_style(("sans-serif", 11))
                 .draw()
                 .map_err(err)?;
+            chart.draw_series(fault_bands(spans, lo, hi)).map_err(err)?;
             chart
                 .draw_series(LineSeries::new(
                     s.t.iter().copied().zip(s.u_nominal[i].iter().map(|u| u[axis])),

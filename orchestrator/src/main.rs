@@ -260,7 +260,15 @@ fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool,
     let summary = report::summary(&metrics, &info)?;
     report::write_summary(dir, &summary)?;
     if with_figures {
-        figures::draw_all(s, &metrics, &dir.join("figures")).context("drawing figures")?;
+        let spans: Vec<figures::FaultSpan> = summary["faults"]
+            .as_array()
+            .map(|fs| {
+                fs.iter()
+                    .filter_map(|f| Some((f["start_s"].as_f64()?, f["end_s"].as_f64())))
+                    .collect()
+            })
+            .unwrap_or_default();
+        figures::draw_all(s, &metrics, &spans, &dir.join("figures")).context("drawing figures")?;
     }
     if !quiet {
         print!("{}", report::human(&summary, dir));

@@ -46,7 +46,9 @@ fn shm_files_of(pid: u32) -> Vec<String> {
 fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     let out = tempfile::tempdir().expect("temp dir");
     let mut child = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
-        .args(["bench", "--agents", "1,2", "--ticks", "500", "--quiet", "--out"])
+        .args([
+            "bench", "--agents", "1,2", "--ticks", "500", "--quiet", "--out",
+        ])
         .arg(out.path())
         .env("SAFESWARM_BENCH_MODES", "lockstep")
         .stdout(Stdio::null())
@@ -71,17 +73,29 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
         use std::io::Read;
         let _ = e.read_to_string(&mut err);
     }
-    assert!(status.success(), "orchestrator bench failed: {status}\n{err}");
+    assert!(
+        status.success(),
+        "orchestrator bench failed: {status}\n{err}"
+    );
 
     let text = std::fs::read_to_string(out.path().join("bench.json")).expect("bench.json");
     let doc: Value = serde_json::from_str(&text).expect("bench.json is JSON");
     let m = &doc["machine"];
-    assert!(m["cpus"].as_u64().is_some_and(|c| c >= 1), "machine.cpus: {m}");
-    assert!(m["model"].is_string() && m["kernel"].is_string(), "machine: {m}");
+    assert!(
+        m["cpus"].as_u64().is_some_and(|c| c >= 1),
+        "machine.cpus: {m}"
+    );
+    assert!(
+        m["model"].is_string() && m["kernel"].is_string(),
+        "machine: {m}"
+    );
     assert!(doc["command"].as_str().is_some_and(|c| c.contains("bench")));
     let p = &doc["payload_bytes"];
     for k in ["world", "estimate", "command"] {
-        assert!(p[k].as_u64().is_some_and(|b| b > 0), "payload_bytes.{k}: {p}");
+        assert!(
+            p[k].as_u64().is_some_and(|b| b > 0),
+            "payload_bytes.{k}: {p}"
+        );
     }
     let per_tick = p["per_tick"].as_array().expect("payload_bytes.per_tick");
     assert_eq!(per_tick.len(), 2);
@@ -92,7 +106,10 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     let mut seen = std::collections::BTreeSet::new();
     for r in results {
         let t = r["transport"].as_str().expect("transport");
-        assert!(["iceoryx2", "iceoryx2-event", "uds", "in-process"].contains(&t), "{t}");
+        assert!(
+            ["iceoryx2", "iceoryx2-event", "uds", "in-process"].contains(&t),
+            "{t}"
+        );
         assert_eq!(r["mode"], "lockstep");
         let n = r["agents"].as_u64().expect("agents");
         assert!(n == 1 || n == 2);
@@ -103,7 +120,10 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
         if n == 2 {
             pcts_ok(&r["link_us"], &format!("{t}/{n} link_us"));
         } else {
-            assert!(r["link_us"].is_null(), "one agent has no neighbour link: {r:#}");
+            assert!(
+                r["link_us"].is_null(),
+                "one agent has no neighbour link: {r:#}"
+            );
         }
         assert_eq!(r["leftover_files"].as_array().map(|v| v.len()), Some(0));
         seen.insert((t.to_string(), n));

@@ -118,7 +118,10 @@ fn unpin() {
     // SAFETY: plain libc calls on a zeroed cpu_set_t.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for c in 0..std::thread::available_parallelism().map(|x| x.get()).unwrap_or(1) {
+        for c in 0..std::thread::available_parallelism()
+            .map(|x| x.get())
+            .unwrap_or(1)
+        {
             libc::CPU_SET(c, &mut set);
         }
         libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);

@@ -58,7 +58,11 @@ fn service_name(name: &str) -> Result<ServiceName> {
 
 /// `<run>/bench-estimate/<i>`: [`TimedEstimate`], sized like the runtime's
 /// estimate services (a local copy of `ipc_types::services`' private helper).
-fn estimate_svc(node: &Node<ipc::Service>, run_id: &str, i: usize) -> Result<PubSub<TimedEstimate>> {
+fn estimate_svc(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    i: usize,
+) -> Result<PubSub<TimedEstimate>> {
     let name = format!("safeswarm/{run_id}/bench-estimate/{i}");
     let sn = service_name(&name)?;
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -82,10 +86,7 @@ fn estimate_svc(node: &Node<ipc::Service>, run_id: &str, i: usize) -> Result<Pub
 }
 
 /// `<run>/bench-command-wake`: agents → plant (iceoryx2-event only).
-fn command_wake_svc(
-    node: &Node<ipc::Service>,
-    run_id: &str,
-) -> Result<services::Event> {
+fn command_wake_svc(node: &Node<ipc::Service>, run_id: &str) -> Result<services::Event> {
     let name = format!("safeswarm/{run_id}/bench-command-wake");
     let sn = service_name(&name)?;
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -120,27 +121,51 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     let leader_svc = services::leader(&node, &names)?;
     let control_svc = services::control(&node, &names)?;
     let status_svc = services::status(&node, &names)?;
-    let world: Pub<WorldMsg> = world_svc.publisher_builder().create().map_err(|x| e("world", x))?;
-    let leader: Pub<LeaderMsg> = leader_svc.publisher_builder().create().map_err(|x| e("leader", x))?;
-    let control: Pub<ControlMsg> =
-        control_svc.publisher_builder().create().map_err(|x| e("control", x))?;
-    let status: Sub<StatusMsg> = status_svc.subscriber_builder().create().map_err(|x| e("status", x))?;
+    let world: Pub<WorldMsg> = world_svc
+        .publisher_builder()
+        .create()
+        .map_err(|x| e("world", x))?;
+    let leader: Pub<LeaderMsg> = leader_svc
+        .publisher_builder()
+        .create()
+        .map_err(|x| e("leader", x))?;
+    let control: Pub<ControlMsg> = control_svc
+        .publisher_builder()
+        .create()
+        .map_err(|x| e("control", x))?;
+    let status: Sub<StatusMsg> = status_svc
+        .subscriber_builder()
+        .create()
+        .map_err(|x| e("status", x))?;
     let mut command_svcs = Vec::with_capacity(n);
     let mut commands: Vec<Sub<CommandMsg>> = Vec::with_capacity(n);
     for i in 0..n {
         let s = services::command(&node, &names, i)?;
-        commands.push(s.subscriber_builder().create().map_err(|x| e("command", x))?);
+        commands.push(
+            s.subscriber_builder()
+                .create()
+                .map_err(|x| e("command", x))?,
+        );
         command_svcs.push(s);
     }
     let wake_svc = services::wake(&node, &names)?;
     let wake: Option<Notifier<ipc::Service>> = if event || realtime {
-        Some(wake_svc.notifier_builder().create().map_err(|x| e("wake", x))?)
+        Some(
+            wake_svc
+                .notifier_builder()
+                .create()
+                .map_err(|x| e("wake", x))?,
+        )
     } else {
         None
     };
     let cmd_wake: Option<Listener<ipc::Service>> = if event {
         let s = command_wake_svc(&node, &cfg.run.run_id)?;
-        Some(s.listener_builder().create().map_err(|x| e("command wake", x))?)
+        Some(
+            s.listener_builder()
+                .create()
+                .map_err(|x| e("command wake", x))?,
+        )
     } else {
         None
     };
@@ -286,13 +311,21 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     let node = node(cfg, &ipc_types::agent_node_name(i))?;
     let names = ServiceNames::new(&cfg.run.run_id);
     let world_svc = services::world(&node, &names)?;
-    let world: Sub<WorldMsg> = world_svc.subscriber_builder().create().map_err(|x| e("world", x))?;
+    let world: Sub<WorldMsg> = world_svc
+        .subscriber_builder()
+        .create()
+        .map_err(|x| e("world", x))?;
     let control_svc = services::control(&node, &names)?;
-    let control: Sub<ControlMsg> =
-        control_svc.subscriber_builder().create().map_err(|x| e("control", x))?;
+    let control: Sub<ControlMsg> = control_svc
+        .subscriber_builder()
+        .create()
+        .map_err(|x| e("control", x))?;
     let leader = if proto::has_leader_edge(i) {
         let s = services::leader(&node, &names)?;
-        let sub: Sub<LeaderMsg> = s.subscriber_builder().create().map_err(|x| e("leader", x))?;
+        let sub: Sub<LeaderMsg> = s
+            .subscriber_builder()
+            .create()
+            .map_err(|x| e("leader", x))?;
         Some((s, sub))
     } else {
         None
@@ -301,17 +334,27 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     let mut nb_subs: Vec<(PubSub<TimedEstimate>, Sub<TimedEstimate>)> = Vec::new();
     for &j in &nbs {
         let s = estimate_svc(&node, &cfg.run.run_id, j)?;
-        let sub = s.subscriber_builder().create().map_err(|x| e("estimate", x))?;
+        let sub = s
+            .subscriber_builder()
+            .create()
+            .map_err(|x| e("estimate", x))?;
         nb_subs.push((s, sub));
     }
     let est_svc = estimate_svc(&node, &cfg.run.run_id, i)?;
-    let estimate: Pub<TimedEstimate> =
-        est_svc.publisher_builder().create().map_err(|x| e("estimate", x))?;
+    let estimate: Pub<TimedEstimate> = est_svc
+        .publisher_builder()
+        .create()
+        .map_err(|x| e("estimate", x))?;
     let cmd_svc = services::command(&node, &names, i)?;
-    let command: Pub<CommandMsg> = cmd_svc.publisher_builder().create().map_err(|x| e("command", x))?;
+    let command: Pub<CommandMsg> = cmd_svc
+        .publisher_builder()
+        .create()
+        .map_err(|x| e("command", x))?;
     let status_svc = services::status(&node, &names)?;
-    let status_pub: Pub<StatusMsg> =
-        status_svc.publisher_builder().create().map_err(|x| e("status", x))?;
+    let status_pub: Pub<StatusMsg> = status_svc
+        .publisher_builder()
+        .create()
+        .map_err(|x| e("status", x))?;
     let wake: Option<Listener<ipc::Service>> = if event || realtime {
         let s = services::wake(&node, &names)?;
         Some(s.listener_builder().create().map_err(|x| e("wake", x))?)
@@ -320,7 +363,11 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     };
     let cmd_wake: Option<Notifier<ipc::Service>> = if event {
         let s = command_wake_svc(&node, &cfg.run.run_id)?;
-        Some(s.notifier_builder().create().map_err(|x| e("command wake", x))?)
+        Some(
+            s.notifier_builder()
+                .create()
+                .map_err(|x| e("command wake", x))?,
+        )
     } else {
         None
     };

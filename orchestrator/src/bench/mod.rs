@@ -235,7 +235,10 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
         );
     }
     if opts.ticks < 10 {
-        bail!("--ticks: {} ticks is too few to measure (at least 10)", opts.ticks);
+        bail!(
+            "--ticks: {} ticks is too few to measure (at least 10)",
+            opts.ticks
+        );
     }
     if x.modes.is_empty() || x.transports.is_empty() {
         bail!("nothing to measure (no mode or no transport selected)");
@@ -329,7 +332,14 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
     }
     result?;
     let results: Vec<BenchResult> = runs.into_iter().filter_map(median_run).collect();
-    let doc = report::Document::new(opts, x, &agents, results, swept, started.elapsed().as_secs_f64());
+    let doc = report::Document::new(
+        opts,
+        x,
+        &agents,
+        results,
+        swept,
+        started.elapsed().as_secs_f64(),
+    );
     report::write_all(&opts.out_dir, &doc)
 }
 
@@ -407,7 +417,10 @@ mod tests {
 
     #[test]
     fn extras_parse_from_strings() {
-        assert_eq!(Transport::parse("iceoryx2-event"), Some(Transport::Iceoryx2Event));
+        assert_eq!(
+            Transport::parse("iceoryx2-event"),
+            Some(Transport::Iceoryx2Event)
+        );
         assert_eq!(Transport::parse(" uds"), Some(Transport::Uds));
         assert_eq!(Transport::parse("tcp"), None);
         assert_eq!(BenchMode::parse("realtime"), Some(BenchMode::Realtime));

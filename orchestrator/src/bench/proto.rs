@@ -121,13 +121,15 @@ pub fn write_config(w: &mut impl Write, cfg: &NodeConfig) -> Result<()> {
 
 pub fn read_config(r: &mut impl Read) -> Result<NodeConfig> {
     let mut len = [0u8; 8];
-    r.read_exact(&mut len).context("reading the configuration length")?;
+    r.read_exact(&mut len)
+        .context("reading the configuration length")?;
     let len = u64::from_le_bytes(len);
     if len > 1 << 20 {
         bail!("configuration of {len} bytes: not a bench-node frame (bench-node is started by `orchestrator bench`)");
     }
     let mut body = vec![0u8; len as usize];
-    r.read_exact(&mut body).context("reading the configuration")?;
+    r.read_exact(&mut body)
+        .context("reading the configuration")?;
     let (cfg, _): (NodeConfig, usize) =
         bincode::serde::decode_from_slice(&body, bincode::config::standard())
             .context("decoding the configuration")?;
@@ -177,7 +179,11 @@ pub fn neighbours(i: usize, n: usize) -> Vec<usize> {
 /// Undirected ring edges (i < j).
 pub fn edges(n: usize) -> Vec<(usize, usize)> {
     let mut v: Vec<(usize, usize)> = (0..n)
-        .flat_map(|i| neighbours(i, n).into_iter().map(move |j| (i.min(j), i.max(j))))
+        .flat_map(|i| {
+            neighbours(i, n)
+                .into_iter()
+                .map(move |j| (i.min(j), i.max(j)))
+        })
         .collect();
     v.sort_unstable();
     v.dedup();

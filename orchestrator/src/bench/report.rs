@@ -36,8 +36,10 @@ impl Machine {
         let os = std::fs::read_to_string("/etc/os-release")
             .ok()
             .and_then(|s| {
-                s.lines()
-                    .find_map(|l| l.strip_prefix("PRETTY_NAME=").map(|v| v.trim_matches('"').to_string()))
+                s.lines().find_map(|l| {
+                    l.strip_prefix("PRETTY_NAME=")
+                        .map(|v| v.trim_matches('"').to_string())
+                })
             })
             .unwrap_or_else(|| "unknown".into());
         let memory_gib = std::fs::read_to_string("/proc/meminfo")
@@ -51,7 +53,9 @@ impl Machine {
             .map(|kb| (kb / (1024.0 * 1024.0) * 10.0).round() / 10.0)
             .unwrap_or(0.0);
         Machine {
-            cpus: std::thread::available_parallelism().map(|x| x.get()).unwrap_or(1),
+            cpus: std::thread::available_parallelism()
+                .map(|x| x.get())
+                .unwrap_or(1),
             model,
             kernel,
             os,
@@ -98,13 +102,7 @@ impl Document {
         wall_s: f64,
     ) -> Self {
         let command = std::env::args()
-            .map(|a| {
-                if a.contains(' ') {
-                    format!("'{a}'")
-                } else {
-                    a
-                }
-            })
+            .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
             .collect::<Vec<_>>()
             .join(" ");
         Self {
@@ -120,9 +118,9 @@ impl Document {
     }
 
     fn find(&self, t: Transport, m: BenchMode, n: usize) -> Option<&BenchResult> {
-        self.results
-            .iter()
-            .find(|r| r.transport == t.label() && r.mode == m.label() && r.agents == n && r.status == "ok")
+        self.results.iter().find(|r| {
+            r.transport == t.label() && r.mode == m.label() && r.agents == n && r.status == "ok"
+        })
     }
 
     /// The issue's targets, for the sizes and transports this run measured.
@@ -145,7 +143,12 @@ impl Document {
         if self.agents.contains(&4) {
             let i4 = p(4, Transport::Iceoryx2);
             let u4 = p(4, Transport::Uds);
-            push("lockstep round-trip p50, 4 agents, iceoryx2 ≤ 10 µs", i4.map(|x| x.p50), Some(10.0), true);
+            push(
+                "lockstep round-trip p50, 4 agents, iceoryx2 ≤ 10 µs",
+                i4.map(|x| x.p50),
+                Some(10.0),
+                true,
+            );
             push(
                 "lockstep round-trip p50, 4 agents, iceoryx2 ≤ 1/8 of uds p50",
                 i4.map(|x| x.p50),
@@ -173,7 +176,12 @@ impl Document {
     pub fn to_json(&self) -> Value {
         let sizes = proto::payload_sizes();
         let size = |k: &str| sizes.iter().find(|s| s.0 == k).map(|s| s.1).unwrap_or(0);
-        let (w, l, e, c) = (size("world"), size("leader"), size("estimate"), size("command"));
+        let (w, l, e, c) = (
+            size("world"),
+            size("leader"),
+            size("estimate"),
+            size("command"),
+        );
         let per_tick: Vec<Value> = self
             .agents
             .iter()
@@ -251,7 +259,9 @@ impl Document {
         ));
         s.push_str("Round trip = plant publishes the world → last command of that tick received. Link = neighbour estimate published → taken in at the receiver's next tick. All in µs. `× iceoryx2` = round-trip p50 / iceoryx2's p50 (same mode, same size).\n\n");
         s.push_str("| transport | mode | agents | rt p50 | rt p90 | rt p99 | rt p99.9 | rt max | link p50 | compute p50 | missed | × iceoryx2 |\n");
-        s.push_str("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
+        s.push_str(
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+        );
         let f = |x: f64| {
             if x < 10.0 {
                 format!("{x:.2}")
@@ -378,23 +388,40 @@ fn plot(path: &Path, doc: &Document) -> Result<()> {
     let (title_area, body) = root.split_vertically(40);
     title_area
         .titled(
-            &format!("safeswarm bench: round trip per tick vs swarm size — {}", doc.machine.one_line()),
+            &format!(
+                "safeswarm bench: round trip per tick vs swarm size — {}",
+                doc.machine.one_line()
+            ),
             ("sans-serif", 18),
         )
         .map_err(perr)?;
     let panels = body.split_evenly((1, 2));
-    let ok: Vec<&BenchResult> = doc.results.iter().filter(|r| r.round_trip_us.is_some()).collect();
+    let ok: Vec<&BenchResult> = doc
+        .results
+        .iter()
+        .filter(|r| r.round_trip_us.is_some())
+        .collect();
     let xmax = doc.agents.iter().copied().max().unwrap_or(1).max(2) as f64;
     for (panel, (name, pick)) in panels.iter().zip([
         ("p50", (|p: &super::Pcts| p.p50) as fn(&super::Pcts) -> f64),
         ("p99", |p: &super::Pcts| p.p99),
     ]) {
-        let vals: Vec<f64> = ok.iter().filter_map(|r| r.round_trip_us.map(|p| pick(&p))).collect();
+        let vals: Vec<f64> = ok
+            .iter()
+            .filter_map(|r| r.round_trip_us.map(|p| pick(&p)))
+            .collect();
         let lo = vals.iter().copied().fold(f64::INFINITY, f64::min).max(0.01);
         let hi = vals.iter().copied().fold(0.0, f64::max).max(lo * 10.0);
-        let (lo, hi) = if vals.is_empty() { (0.1, 1000.0) } else { (lo / 2.0, hi * 2.0) };
+        let (lo, hi) = if vals.is_empty() {
+            (0.1, 1000.0)
+        } else {
+            (lo / 2.0, hi * 2.0)
+        };
         let mut chart = ChartBuilder::on(panel)
-            .caption(format!("round trip {name} (µs, log scale)"), ("sans-serif", 18))
+            .caption(
+                format!("round trip {name} (µs, log scale)"),
+                ("sans-serif", 18),
+            )
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(60)
@@ -436,9 +463,9 @@ fn plot(path: &Path, doc: &Document) -> Result<()> {
                         .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))
                         .map_err(perr)?,
                 };
-                series
-                    .label(label)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                series.label(label).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
                 chart
                     .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
                     .map_err(perr)?;

@@ -37,7 +37,9 @@ pub struct Measure<'a> {
 pub const DT_NS: u64 = 1_000_000;
 
 fn cpu_for(pin: Pin, slot: usize) -> Option<usize> {
-    let cpus = std::thread::available_parallelism().map(|x| x.get()).unwrap_or(1);
+    let cpus = std::thread::available_parallelism()
+        .map(|x| x.get())
+        .unwrap_or(1);
     match pin {
         Pin::None => None,
         Pin::One => Some(0),
@@ -157,7 +159,13 @@ fn spawn(exe: &Path, name: &str, cfg: &NodeConfig, keep: Vec<i32>) -> Result<Nod
     // between fork and exec; `keep` was allocated before the fork.
     unsafe {
         cmd.pre_exec(move || {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0, 0, 0);
+            libc::prctl(
+                libc::PR_SET_PDEATHSIG,
+                libc::SIGKILL as libc::c_ulong,
+                0,
+                0,
+                0,
+            );
             if libc::getppid() as u32 != parent {
                 libc::_exit(111);
             }
@@ -258,7 +266,10 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         let mut keep = Vec::new();
         let uds = (m.transport == Transport::Uds).then(|| {
             let plant = agent_ends[i].as_raw_fd();
-            let edges: Vec<(u32, i32)> = edge_ends[i].iter().map(|(j, f)| (*j, f.as_raw_fd())).collect();
+            let edges: Vec<(u32, i32)> = edge_ends[i]
+                .iter()
+                .map(|(j, f)| (*j, f.as_raw_fd()))
+                .collect();
             keep.push(plant);
             keep.extend(edges.iter().map(|e| e.1));
             UdsFds {
@@ -320,7 +331,11 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
             .take()
             .and_then(|h| h.join().ok())
             .unwrap_or_default();
-        let line = out.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+        let line = out
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("");
         let rep: NodeReport = serde_json::from_str(line)
             .map_err(|e| anyhow!("{}: unreadable report ({e}): {:.200}", nd.name, line))?;
         reports.push(rep);

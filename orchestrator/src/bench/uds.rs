@@ -132,7 +132,11 @@ fn set_recv_timeout(fd: i32, d: Duration) {
 /// The plant process.
 pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     let n = cfg.n as usize;
-    let fds = cfg.uds.as_ref().map(|u| u.agents.clone()).unwrap_or_default();
+    let fds = cfg
+        .uds
+        .as_ref()
+        .map(|u| u.agents.clone())
+        .unwrap_or_default();
     if fds.len() != n {
         bail!("{} agent sockets for {n} agents", fds.len());
     }
@@ -198,7 +202,10 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                     // Sleep to the deadline, but keep reading late commands.
                     let now = Instant::now();
                     if now + Duration::from_micros(30) < next {
-                        wait::sleep_until(next - Duration::from_micros(30), Duration::from_micros(60));
+                        wait::sleep_until(
+                            next - Duration::from_micros(30),
+                            Duration::from_micros(60),
+                        );
                     }
                     drain_all(&fds, &mut buf, &mut tracks, &mut msg, dt)?;
                 }
@@ -227,7 +234,12 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             }
             // SAFETY: valid array of pollfd and timespec; no signal mask change.
             let r = unsafe {
-                libc::ppoll(pfds.as_mut_ptr(), pfds.len() as libc::nfds_t, &ts, std::ptr::null())
+                libc::ppoll(
+                    pfds.as_mut_ptr(),
+                    pfds.len() as libc::nfds_t,
+                    &ts,
+                    std::ptr::null(),
+                )
             };
             if r < 0 {
                 let err = std::io::Error::last_os_error();
@@ -274,7 +286,13 @@ fn drain(fd: i32, buf: &mut Buf, tracks: &mut Tracks, msg: &mut WorldMsg, dt: f6
     }
 }
 
-fn drain_all(fds: &[i32], buf: &mut Buf, tracks: &mut Tracks, msg: &mut WorldMsg, dt: f64) -> Result<()> {
+fn drain_all(
+    fds: &[i32],
+    buf: &mut Buf,
+    tracks: &mut Tracks,
+    msg: &mut WorldMsg,
+    dt: f64,
+) -> Result<()> {
     for &fd in fds {
         drain(fd, buf, tracks, msg, dt)?;
     }
@@ -312,7 +330,9 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
                 Got::Msg(len) => {
                     if let Some(l) = read_as::<LeaderMsg>(&buf, len) {
                         core.leader(l);
-                    } else if read_as::<ControlMsg>(&buf, len).is_some_and(|c| c.kind == control::STOP) {
+                    } else if read_as::<ControlMsg>(&buf, len)
+                        .is_some_and(|c| c.kind == control::STOP)
+                    {
                         return Ok(core.report());
                     }
                 }
