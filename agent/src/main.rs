@@ -17,7 +17,6 @@
 //! lockstep each neighbour's tick-k estimate is already delivered when tick
 //! k+1 arrives: the run is deterministic).
 
-use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -33,9 +32,9 @@ use iceoryx2::prelude::*;
 use ipc_types::child::{self, EventWriter, Liveness, StopCause};
 use ipc_types::wait::{Backoff, WaitPolicy};
 use ipc_types::{
-    agent_node_name, control, services, status, AgentConnections, AgentEvent, CommandMsg,
-    ControlMsg, EstimateMsg, LaunchConfig, LeaderMsg, LinkStaleness, Percentiles, QpCode, Role,
-    ServiceNames, StatusMsg, WorldMsg, MAX_FOLLOWERS,
+    agent_node_name, command_flags, control, services, status, AgentConnections, AgentEvent,
+    CommandMsg, ControlMsg, EstimateMsg, LaunchConfig, LeaderMsg, LinkStaleness, Percentiles,
+    QpCode, Role, ServiceNames, StatusMsg, WorldMsg, MAX_FOLLOWERS,
 };
 use scenario::Mode;
 
@@ -96,8 +95,6 @@ struct Neighbour {
     id: usize,
     svc: services::PubSub<EstimateMsg>,
     sub: Subscriber<ipc::Service, EstimateMsg, ()>,
-    /// Received estimates, oldest first.
-    pending: VecDeque<EstimateMsg>,
     link: LinkStaleness,
 }
 
@@ -169,7 +166,6 @@ fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result
             id: j,
             svc,
             sub,
-            pending: VecDeque::with_capacity(8),
             link: LinkStaleness {
                 from: j,
                 to: i,
@@ -378,6 +374,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         Mode::Realtime => WaitPolicy::REALTIME_AGENT,
     };
     let mut nb_buf: Vec<NeighbourEstimate> = Vec::with_capacity(degree);
+    let mut inbox = agent::inbox::Inbox::new(sc, i);
     let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(world.obstacles().len());
     let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
     let mut leader_latest: Option<LeaderMsg> = None;
@@ -413,49 +410,39 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
                 None => None,
             };
 
-            // Neighbours' estimates of tick k-1 (sorted by id: graph.neighbours is).
-            nb_buf.clear();
-            for nb in &mut ports.neighbours {
+            // Neighbours' estimates: everything that arrived goes into the
+            // inbox (the same `agent::inbox::Inbox` as in-process: one-tick
+            // delay, link faults, staleness rule); it yields the usable ones
+            // of tick k, sorted by id.
+            for nb in &ports.neighbours {
                 while let Some(s) = nb
                     .sub
                     .receive()
                     .map_err(|e| port_err("estimate receive", e))?
                 {
-                    if nb.pending.len() == nb.pending.capacity() {
-                        nb.pending.pop_front();
+                    if s.agent as usize == nb.id {
+                        inbox.receive(nb.id, s.tick, V3::from(s.chi), V3::from(s.zeta));
                     }
-                    nb.pending.push_back(*s);
                 }
-                if k == 0 {
-                    continue;
-                }
-                // Newest estimate with tick ≤ k-1; keep newer ones for later ticks.
-                let due = k - 1;
-                let mut chosen: Option<EstimateMsg> = None;
-                while nb.pending.front().is_some_and(|e| e.tick <= due) {
-                    chosen = nb.pending.pop_front();
-                }
-                match chosen {
-                    Some(e) if due - e.tick <= neighbour_stale => {
-                        let age = due - e.tick;
-                        if age > 0 {
-                            nb.link.stale_ticks += 1;
+            }
+            nb_buf.clear();
+            nb_buf.extend_from_slice(inbox.current(k));
+            let stale = nb_buf.len() < degree;
+            if k > 0 {
+                for (nb, age) in ports.neighbours.iter_mut().zip(inbox.ages(k)) {
+                    match age {
+                        Some(a) if a <= neighbour_stale => {
+                            if a > 1 {
+                                nb.link.stale_ticks += 1;
+                            }
+                            nb.link.max_age_ticks = nb.link.max_age_ticks.max(a - 1);
                         }
-                        nb.link.max_age_ticks = nb.link.max_age_ticks.max(age);
-                        // Keep it: it stays the newest until a fresher one arrives.
-                        nb.pending.push_front(e);
-                        nb_buf.push(NeighbourEstimate {
-                            id: nb.id,
-                            chi: V3::from(e.chi),
-                            zeta: V3::from(e.zeta),
-                        });
+                        Some(a) => {
+                            nb.link.missing_ticks += 1;
+                            nb.link.max_age_ticks = nb.link.max_age_ticks.max(a - 1);
+                        }
+                        None => nb.link.missing_ticks += 1,
                     }
-                    Some(e) => {
-                        nb.link.missing_ticks += 1;
-                        nb.link.max_age_ticks = nb.link.max_age_ticks.max(due - e.tick);
-                        nb.pending.push_front(e);
-                    }
-                    None => nb.link.missing_ticks += 1,
                 }
             }
 
@@ -538,6 +525,8 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
                     solve_us: out.qp.solve_us,
                     active_rows: out.qp.active_rows,
                     rows: out.qp.rows,
+                    flags: if stale { command_flags::STALE } else { 0 },
+                    _reserved: 0,
                     step_ns: elapsed,
                 })
                 .map_err(|e| port_err("command send", e))?;

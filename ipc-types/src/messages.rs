@@ -141,7 +141,7 @@ impl TryFrom<u32> for QpCode {
 /// `<run>/command/<agent>` (one service per agent, read by the plant).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("safeswarm::CommandMsg.v1")]
+#[type_name("safeswarm::CommandMsg.v2")]
 pub struct CommandMsg {
     pub tick: u64,
     pub agent: u32,
@@ -160,8 +160,19 @@ pub struct CommandMsg {
     pub solve_us: f64,
     pub active_rows: u32,
     pub rows: u32,
+    /// Bits of [`command_flags`].
+    pub flags: u32,
+    pub _reserved: u32,
     /// Wall time of the whole controller step in the agent, ns.
     pub step_ns: u64,
+}
+
+/// Bits of [`CommandMsg::flags`].
+pub mod command_flags {
+    /// At least one graph neighbour was silent this tick (its estimate
+    /// missing or older than `runtime.neighbour_stale_ticks`):
+    /// trajectory.csv status `stale`.
+    pub const STALE: u32 = 1;
 }
 
 /// Codes of [`ControlMsg::kind`].

@@ -44,5 +44,80 @@ fn protocol(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, protocol);
+/// The iceoryx2 operations of one tick, within one process (no scheduling):
+/// what a yield-polling turn costs on top of the context switch.
+fn iceoryx2_ops(c: &mut Criterion) {
+    use iceoryx2::prelude::*;
+    use ipc_types::{services, CommandMsg, RunIds, ServiceNames};
+    let run = RunIds::new(std::process::id());
+    let _ = std::fs::create_dir_all(&run.iox_root);
+    let Ok(cfg) = run.iox_config() else { return };
+    let Ok(node) = NodeBuilder::new()
+        .config(&cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+    else {
+        return;
+    };
+    let names = ServiceNames::new(&run.run_id);
+    let (Ok(ws), Ok(cs)) = (
+        services::world(&node, &names),
+        services::command(&node, &names, 0),
+    ) else {
+        return;
+    };
+    let (Ok(wp), Ok(wsub)) = (
+        ws.publisher_builder().create(),
+        ws.subscriber_builder().create(),
+    ) else {
+        return;
+    };
+    let (Ok(cp), Ok(csub)) = (
+        cs.publisher_builder().create(),
+        cs.subscriber_builder().create(),
+    ) else {
+        return;
+    };
+    let mut w = WorldMsg::default();
+    proto::fill_world(&mut w, 1, 4, 0.001);
+    c.bench_function("iceoryx2 world send_copy + receive + copy out", |b| {
+        b.iter(|| {
+            let _ = wp.send_copy(w);
+            let mut out = WorldMsg::default();
+            while let Ok(Some(s)) = wsub.receive() {
+                out = *s;
+            }
+            black_box(out.tick)
+        })
+    });
+    c.bench_function("iceoryx2 world send_copy + receive, read in place", |b| {
+        b.iter(|| {
+            let _ = wp.send_copy(w);
+            let mut t = 0;
+            while let Ok(Some(s)) = wsub.receive() {
+                t = s.followers[1].p[0] as u64 + s.tick;
+            }
+            black_box(t)
+        })
+    });
+    c.bench_function("iceoryx2 command send_copy + receive", |b| {
+        let cmd = CommandMsg::default();
+        b.iter(|| {
+            let _ = cp.send_copy(cmd);
+            while let Ok(Some(s)) = csub.receive() {
+                black_box(s.tick);
+            }
+        })
+    });
+    c.bench_function("iceoryx2 receive on an empty subscriber", |b| {
+        b.iter(|| black_box(csub.receive().ok().flatten().is_none()))
+    });
+    c.bench_function("sched_yield (nobody else runnable)", |b| {
+        b.iter(ipc_types::wait::yield_now)
+    });
+    drop((wp, wsub, cp, csub, ws, cs, node));
+    run.remove_files();
+}
+
+criterion_group!(benches, protocol, iceoryx2_ops);
 criterion_main!(benches);

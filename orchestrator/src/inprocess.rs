@@ -270,7 +270,7 @@ pub fn run(
         faultlog.observe(&world, &status);
         plant.step(&applied);
         done = k + 1;
-        if done % stride == 0 {
+        if done.is_multiple_of(stride) {
             progress(done, total);
         }
     }

@@ -216,28 +216,7 @@ fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool,
             multiproc::StopReason::Interrupted => Ending::Interrupted,
             multiproc::StopReason::ChildFailed(why) => Ending::ChildFailed(why.clone()),
         };
-        let mut extra = serde_json::Map::new();
-        let mut put = |k: &str, v: serde_json::Result<serde_json::Value>| {
-            if let Ok(v) = v {
-                extra.insert(k.to_string(), v);
-            }
-        };
-        put(
-            "realtime",
-            Ok(serde_json::json!({
-                "missed_per_agent": o.missed_per_agent,
-                "overruns": o.overruns,
-                "max_lateness_us": o.max_lateness_us,
-            })),
-        );
-        put("link_staleness", serde_json::to_value(&o.link_staleness));
-        put("connections", serde_json::to_value(&o.connections));
-        put("dead_agents", serde_json::to_value(&o.dead_agents));
-        put("agent_step_us", serde_json::to_value(&o.agent_step_us));
-        put("process_usage", serde_json::to_value(&o.processes));
-        put("setup_ms", Ok(serde_json::json!(o.setup_ms)));
-        put("loop_wall_s", Ok(serde_json::json!(o.loop_wall_s)));
-        put("leftovers", serde_json::to_value(&o.leftovers));
+        let extra = o.summary_extra();
         let mode = match s.mode {
             Mode::Lockstep => "lockstep",
             Mode::Realtime => "realtime",

@@ -37,11 +37,12 @@ use iceoryx2::prelude::*;
 use ipc_types::child::{self, EventWriter, Liveness, StopCause};
 use ipc_types::wait::{self, Backoff, WaitPolicy};
 use ipc_types::{
-    control, services, status, CommandMsg, ControlMsg, DeadAgent, LaunchConfig, LeaderMsg,
-    Percentiles, PlantDone, PlantEvent, QpCode, Role, ServiceNames, ServiceWiring, StatusMsg,
-    WorldMsg, MAX_FOLLOWERS, MAX_OBSTACLES, PLANT_NODE,
+    command_flags, control, services, status, CommandMsg, ControlMsg, DeadAgent, LaunchConfig,
+    LeaderMsg, Percentiles, PlantDone, PlantEvent, QpCode, Role, ServiceNames, ServiceWiring,
+    StatusMsg, WorldMsg, MAX_FOLLOWERS, MAX_OBSTACLES, PLANT_NODE,
 };
-use plant::record::{AgentReport, QpOutcome, Recorder, RunMetrics};
+use plant::failsafe::{Failsafe, Status as FailsafeStatus};
+use plant::record::{AgentReport, FollowerStatus, QpOutcome, Recorder, RunMetrics};
 use plant::{Plant, World, V3};
 use scenario::Mode;
 
@@ -217,6 +218,64 @@ fn report_of(c: &CommandMsg) -> AgentReport {
     }
 }
 
+/// One recorded tick for the recorder thread: world, reports, applied inputs, statuses.
+type Tick = (
+    World,
+    Vec<Option<AgentReport>>,
+    Vec<V3>,
+    Vec<FollowerStatus>,
+);
+
+/// What the plant applies at a tick: per UAV the agent's command of this
+/// tick when it is valid and on time, else the failsafe of
+/// `plant::failsafe` (hold the last valid command for
+/// `runtime.agent_timeout_ticks`, then brake to hover) — the same rule as
+/// the in-process reference.
+struct Applied {
+    failsafe: Failsafe,
+    inputs: Vec<V3>,
+    reports: Vec<Option<AgentReport>>,
+    status: Vec<FollowerStatus>,
+}
+
+impl Applied {
+    fn new(sc: &scenario::Scenario) -> Self {
+        let n = sc.n_followers();
+        Self {
+            failsafe: Failsafe::new(sc),
+            inputs: vec![V3::zeros(); n],
+            reports: vec![None; n],
+            status: vec![FollowerStatus::Ok; n],
+        }
+    }
+
+    /// Decide tick `k`: a live agent's command counts only if it is of tick `k`.
+    fn decide(&mut self, k: u64, world: &World, agents: &[AgentState]) {
+        for (i, a) in agents.iter().enumerate() {
+            let fresh = match (a.dead, a.latest) {
+                (false, Some(c)) if c.tick == k => Some(c),
+                _ => None,
+            };
+            self.reports[i] = fresh.as_ref().map(report_of);
+            let (u, fs) =
+                self.failsafe
+                    .apply(i, k, fresh.map(|c| V3::from(c.u)), &world.followers[i].v);
+            self.inputs[i] = u;
+            let stale = fresh.is_some_and(|c| c.flags & command_flags::STALE != 0);
+            self.status[i] = if a.dead {
+                FollowerStatus::Dead
+            } else {
+                match fs {
+                    FailsafeStatus::Hold => FollowerStatus::Hold,
+                    FailsafeStatus::Brake => FollowerStatus::Brake,
+                    FailsafeStatus::Ok if stale => FollowerStatus::Stale,
+                    FailsafeStatus::Ok => FollowerStatus::Ok,
+                }
+            };
+        }
+    }
+}
+
 /// Where recorded ticks go. Lockstep records inline (deterministic, no extra
 /// thread competing for the 2 cores); realtime hands ticks to a recorder
 /// thread at normal priority, so that file-system stalls (writing
@@ -224,7 +283,7 @@ fn report_of(c: &CommandMsg) -> AgentReport {
 enum RecordSink {
     Inline(Box<Recorder<BufWriter<File>>>),
     Thread {
-        tx: Option<SyncSender<(World, Vec<Option<AgentReport>>)>>,
+        tx: Option<SyncSender<Tick>>,
         handle: std::thread::JoinHandle<Result<RunMetrics>>,
     },
 }
@@ -233,7 +292,7 @@ impl RecordSink {
     /// `plant` is a copy of the initial plant: the recorder only uses it for
     /// the true disturbance Θ_i(t), a function of the scenario and t.
     fn thread(mut rec: Recorder<BufWriter<File>>, plant: Plant) -> Result<Self> {
-        let (tx, rx) = sync_channel::<(World, Vec<Option<AgentReport>>)>(1 << 16);
+        let (tx, rx) = sync_channel::<Tick>(1 << 16);
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || -> Result<RunMetrics> {
@@ -243,8 +302,8 @@ impl RecordSink {
                     let param = libc::sched_param { sched_priority: 0 };
                     libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
                 }
-                while let Ok((w, r)) = rx.recv() {
-                    rec.record(&w, &plant, &r)
+                while let Ok((w, r, a, st)) = rx.recv() {
+                    rec.record_full(&w, &plant, &r, Some(&a), Some(&st))
                         .context("writing trajectory.csv")?;
                 }
                 rec.finish().context("finishing trajectory.csv")
@@ -256,20 +315,21 @@ impl RecordSink {
         })
     }
 
-    fn record(
-        &mut self,
-        world: &World,
-        plant: &Plant,
-        reports: &[Option<AgentReport>],
-    ) -> Result<()> {
+    fn record(&mut self, world: &World, plant: &Plant, t: &Applied) -> Result<()> {
         match self {
             RecordSink::Inline(r) => r
-                .record(world, plant, reports)
+                .record_full(world, plant, &t.reports, Some(&t.inputs), Some(&t.status))
                 .context("writing trajectory.csv"),
             RecordSink::Thread { tx, .. } => {
-                let ok = tx
-                    .as_ref()
-                    .is_some_and(|t| t.send((world.clone(), reports.to_vec())).is_ok());
+                let ok = tx.as_ref().is_some_and(|tx| {
+                    tx.send((
+                        world.clone(),
+                        t.reports.clone(),
+                        t.inputs.clone(),
+                        t.status.clone(),
+                    ))
+                    .is_ok()
+                });
                 if ok {
                     Ok(())
                 } else {
@@ -640,8 +700,7 @@ fn lockstep(
         .max(Duration::from_secs(1));
     let mut world = plant.world();
     let mut msg = WorldMsg::default();
-    let mut reports: Vec<Option<AgentReport>> = vec![None; n];
-    let mut inputs = vec![V3::zeros(); n];
+    let mut applied = Applied::new(sc);
     let mut tracks: VecDeque<TickTrack> = VecDeque::with_capacity(2);
     for k in 0..total {
         if let Err(c) = live.check() {
@@ -695,20 +754,9 @@ fn lockstep(
             }
             backoff.idle_sleep();
         }
-        for i in 0..n {
-            match (agents[i].dead, agents[i].latest) {
-                (false, Some(c)) if c.tick == k => {
-                    inputs[i] = V3::from(c.u);
-                    reports[i] = Some(report_of(&c));
-                }
-                _ => {
-                    inputs[i] = V3::zeros();
-                    reports[i] = None;
-                }
-            }
-        }
-        recorder.record(&world, plant, &reports)?;
-        plant.step(&inputs);
+        applied.decide(k, &world, agents);
+        recorder.record(&world, plant, &applied)?;
+        plant.step(&applied.inputs);
         progress(k + 1, total, events);
     }
     Ok((total, None))
@@ -732,8 +780,7 @@ fn realtime(
     let timeout_ticks = u64::from(sc.runtime.agent_timeout_ticks);
     let mut world = plant.world();
     let mut msg = WorldMsg::default();
-    let mut reports: Vec<Option<AgentReport>> = vec![None; n];
-    let mut inputs = vec![V3::zeros(); n];
+    let mut applied = Applied::new(sc);
     let mut tracks: VecDeque<TickTrack> = VecDeque::with_capacity(4);
     // Tick k is published at start + k dt.
     let start = Instant::now() + Duration::from_millis(1);
@@ -802,23 +849,13 @@ fn realtime(
                 };
                 declare_dead(i, k, reason, agents, stats, events, &mut tracks);
             }
-            let a = &agents[i];
-            match (a.dead, a.latest) {
-                (false, Some(c)) => {
-                    inputs[i] = V3::from(c.u);
-                    reports[i] = Some(report_of(&c));
-                }
-                _ => {
-                    inputs[i] = V3::zeros();
-                    reports[i] = None;
-                }
-            }
         }
         if missed {
             stats.missed_ticks += 1;
         }
-        recorder.record(&world, plant, &reports)?;
-        plant.step(&inputs);
+        applied.decide(k, &world, agents);
+        recorder.record(&world, plant, &applied)?;
+        plant.step(&applied.inputs);
         progress(k + 1, total, events);
     }
     Ok((total, None))

@@ -47,11 +47,11 @@ pub fn run(
     // Directed links j -> i.
     let mut est_tx: Vec<Vec<Sender<TimedEstimate>>> = vec![Vec::new(); n];
     let mut est_rx: Vec<Vec<Receiver<TimedEstimate>>> = (0..n).map(|_| Vec::new()).collect();
-    for i in 0..n {
+    for (i, rx) in est_rx.iter_mut().enumerate() {
         for j in proto::neighbours(i, n) {
             let (t, r) = unbounded();
             est_tx[j].push(t);
-            est_rx[i].push(r);
+            rx.push(r);
         }
     }
     let cpu_of = |slot: usize| cpus.get(slot).copied().flatten();

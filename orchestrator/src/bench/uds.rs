@@ -341,14 +341,9 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
             }
         }
         for (slot, &fd) in edges.iter().enumerate() {
-            loop {
-                match recv(fd, &mut ebuf, libc::MSG_DONTWAIT)? {
-                    Got::Msg(len) => {
-                        if let Some(e) = read_as::<TimedEstimate>(&ebuf, len) {
-                            core.estimate(slot, e);
-                        }
-                    }
-                    Got::None | Got::Closed => break,
+            while let Got::Msg(len) = recv(fd, &mut ebuf, libc::MSG_DONTWAIT)? {
+                if let Some(e) = read_as::<TimedEstimate>(&ebuf, len) {
+                    core.estimate(slot, e);
                 }
             }
         }
