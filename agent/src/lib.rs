@@ -425,3 +425,25 @@ impl Controller {
         }
     }
 }
+
+/// What a corrupt agent (the `corrupt` fault) sends instead of its real
+/// output at tick `k`: (command the plant receives, tick stamped on the
+/// estimate, χ, ς). `None` command: the command carries a stale tick and the
+/// plant discards it. Used by the agent process and the in-process
+/// reference alike.
+pub fn corrupt_output(
+    how: scenario::Corruption,
+    k: u64,
+    out: &AgentOutput,
+    u_max: &V3,
+) -> (Option<V3>, u64, V3, V3) {
+    use scenario::Corruption;
+    match how {
+        Corruption::NonFinite => {
+            let nan = V3::repeat(f64::NAN);
+            (Some(nan), k, nan, nan)
+        }
+        Corruption::OutOfBounds => (Some(u_max * 10.0), k, out.chi, out.zeta),
+        Corruption::OutOfOrder => (None, k.saturating_sub(100), out.chi, out.zeta),
+    }
+}

@@ -119,5 +119,10 @@ fn iceoryx2_ops(c: &mut Criterion) {
     run.remove_files();
 }
 
-criterion_group!(benches, protocol, iceoryx2_ops);
+criterion_group! {
+    name = benches;
+    // No HTML/PDF plots: they need a system font this machine class lacks.
+    config = Criterion::default().without_plots();
+    targets = protocol, iceoryx2_ops
+}
 criterion_main!(benches);

@@ -28,6 +28,7 @@ use plant::record::{AgentReport, FollowerStatus, Recorder, RunMetrics};
 use plant::{Plant, World};
 use scenario::{Corruption, FaultKind, Scenario};
 
+
 /// How an in-process run ended.
 pub struct InProcessOutcome {
     pub metrics: RunMetrics,
@@ -94,25 +95,6 @@ pub fn report_of(out: &agent::AgentOutput) -> AgentReport {
     }
 }
 
-/// Replace a corrupt agent's output by what the fault prescribes:
-/// (command the plant receives, estimate tick, χ, ς). `None` command: the
-/// command carries a stale tick and the plant discards it.
-pub fn corrupt_output(
-    how: Corruption,
-    k: u64,
-    out: &agent::AgentOutput,
-    u_max: &V3,
-) -> (Option<V3>, u64, V3, V3) {
-    match how {
-        Corruption::NonFinite => {
-            let nan = V3::repeat(f64::NAN);
-            (Some(nan), k, nan, nan)
-        }
-        Corruption::OutOfBounds => (Some(u_max * 10.0), k, out.chi, out.zeta),
-        Corruption::OutOfOrder => (None, k.saturating_sub(100), out.chi, out.zeta),
-    }
-}
-
 /// Run `scenario` in this process, writing `trajectory.csv` into `out_dir`.
 /// `progress(done, total)` is called every few thousand ticks; `stop` ends
 /// the run early (partial results).
@@ -120,7 +102,7 @@ pub fn corrupt_output(
 /// Scripted faults act as in the multi-process runtime: a killed or stalled
 /// agent sends nothing (the plant applies the failsafe), a restarted one
 /// starts with a fresh controller and an empty inbox, a corrupt one sends
-/// what [`corrupt_output`] says, and link faults act in each receiver's
+/// what [`agent::corrupt_output`] says, and link faults act in each receiver's
 /// [`Inbox`].
 pub fn run(
     scenario: &Scenario,
@@ -235,7 +217,7 @@ pub fn run(
                 };
                 let out = ctrl.step(&input);
                 let (cmd, tick_sent, chi, zeta) = match corrupt[i] {
-                    Some(how) => corrupt_output(how, k, &out, &u_max),
+                    Some(how) => agent::corrupt_output(how, k, &out, &u_max),
                     None => (Some(out.u), k, out.chi, out.zeta),
                 };
                 command = cmd;
