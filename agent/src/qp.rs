@@ -86,6 +86,33 @@ fn settings() -> DefaultSettings<f64> {
         .unwrap_or_default()
 }
 
+/// Keep, of rows whose gradients point the same way, only the strongest.
+/// Row g·u ≥ c is the half-space ĝ·u ≥ c/|g| (ĝ = g/|g|); for equal ĝ the
+/// larger c/|g| implies the other, so the feasible set is unchanged. The two
+/// robust rows (42) of one obstacle (Ξ1, Ξ2 scale the same 2rᵀ) always merge
+/// into one: only one of them can bind.
+fn merge_parallel(rows: &mut Vec<Row>) {
+    let mut k = 0;
+    while k < rows.len() {
+        let gk = rows[k].g.norm();
+        let mut j = k + 1;
+        while j < rows.len() {
+            let gj = rows[j].g.norm();
+            let parallel =
+                gk > 0.0 && gj > 0.0 && (rows[k].g / gk - rows[j].g / gj).norm() <= 1e-12;
+            if parallel {
+                if rows[j].c / gj > rows[k].c / gk {
+                    rows[k] = rows[j];
+                }
+                rows.swap_remove(j);
+            } else {
+                j += 1;
+            }
+        }
+        k += 1;
+    }
+}
+
 impl SafetyFilter {
     /// Filter for the input box |u_j| ≤ u_max_j and slack weight w.
     pub fn new(u_max: V3, slack_weight: f64) -> Self {
@@ -143,6 +170,7 @@ impl SafetyFilter {
         let umax = self.u_max;
         self.solve_rows
             .extend(self.rows.iter().filter(|r| -r.g.abs().dot(&umax) < r.c));
+        merge_parallel(&mut self.solve_rows);
 
         let t0 = Instant::now();
         let hard = self.solve(&un, false);
@@ -185,8 +213,9 @@ impl SafetyFilter {
     fn solve(&mut self, u_n: &V3, relaxed: bool) -> Option<V3> {
         let nr = self.solve_rows.len();
         let n = if relaxed { 4 } else { 3 };
+        let nb = 6;
         // Constraint rows: [robust rows (nr)] [box: +u_j, −u_j for j=0..3] [σ ≥ 0]
-        let m = nr + 6 + usize::from(relaxed);
+        let m = nr + nb + usize::from(relaxed);
         self.colptr.clear();
         self.rowval.clear();
         self.nzval.clear();
@@ -208,7 +237,7 @@ impl SafetyFilter {
                 self.rowval.push(k);
                 self.nzval.push(-1.0);
             }
-            self.rowval.push(nr + 6);
+            self.rowval.push(nr + nb);
             self.nzval.push(-1.0);
             self.colptr.push(self.rowval.len());
         }
@@ -263,6 +292,7 @@ impl SafetyFilter {
         }
         let u = V3::new(*sol.x.first()?, *sol.x.get(1)?, *sol.x.get(2)?);
         if u.iter().all(|x| x.is_finite()) {
+            // Interior-point iterates sit a hair inside/outside the bounds.
             Some(clamp_box(&u, &self.u_max))
         } else {
             None
@@ -459,5 +489,40 @@ mod tests {
             solved > 50,
             "battery exercised the solver only {solved} times"
         );
+    }
+
+    #[test]
+    fn merging_parallel_rows_keeps_the_feasible_set() {
+        let mut rng = crate::testsupport::Lcg::new(11);
+        for _ in 0..200 {
+            let g = rng.v3(2.0);
+            let other = rng.v3(2.0);
+            let rows = vec![
+                Row {
+                    g,
+                    c: rng.unit() - 0.5,
+                },
+                Row {
+                    g: 3.0 * g,
+                    c: 3.0 * (rng.unit() - 0.5),
+                },
+                Row {
+                    g: other,
+                    c: rng.unit() - 0.5,
+                },
+                Row {
+                    g: -g,
+                    c: rng.unit() - 2.0,
+                },
+            ];
+            let mut merged = rows.clone();
+            merge_parallel(&mut merged);
+            assert_eq!(merged.len(), 3, "g and 3g merge, -g and other stay");
+            for _ in 0..50 {
+                let u = rng.v3(3.0);
+                let all = |rs: &[Row]| rs.iter().all(|r| r.margin(&u) >= 0.0);
+                assert_eq!(all(&rows), all(&merged));
+            }
+        }
     }
 }
