@@ -163,8 +163,12 @@ pub fn robust_rows(
     delta2: f64,
 ) -> [Row; 2] {
     let phi = poles.pi_theta(h(p, ob), h_dot(p, v, ob)) - delta1_star(p, ob, delta1);
-    let l2 = lf2h(p, v, gamma, ob);
-    let lg = lglfh(p, ob);
+    min_max_rows(phi, lf2h(p, v, gamma, ob), lglfh(p, ob), delta2)
+}
+
+/// The two rows (42) Φ + Ξ_k (L + G·u) ≥ 0, Ξ1 = 1 + δ2*, Ξ2 = 1 − δ2*,
+/// written as G_k·u ≥ c_k.
+fn min_max_rows(phi: f64, l2: f64, lg: V3, delta2: f64) -> [Row; 2] {
     let xi1 = 1.0 + delta2;
     let xi2 = 1.0 - delta2;
     [
@@ -204,19 +208,7 @@ pub fn reciprocal_rows(
     let rd = v - peer.v;
     let phi = 0.5 * poles.pi_theta(h(p, peer), h_dot(p, v, peer)) - delta1_star(p, peer, delta1);
     let l2 = rd.dot(&rd) + 2.0 * r.dot(&gamma.component_mul(v));
-    let lg = 2.0 * r;
-    let xi1 = 1.0 + delta2;
-    let xi2 = 1.0 - delta2;
-    [
-        Row {
-            g: xi1 * lg,
-            c: -phi - xi1 * l2,
-        },
-        Row {
-            g: xi2 * lg,
-            c: -phi - xi2 * l2,
-        },
-    ]
+    min_max_rows(phi, l2, 2.0 * r, delta2)
 }
 
 #[cfg(test)]
