@@ -93,47 +93,64 @@ impl Inbox {
     /// Inbox of follower `me` (0-based) of `scenario`.
     pub fn new(scenario: &Scenario, me: usize) -> Self {
         let neighbours = scenario.graph.neighbours(me);
-        let mut faults = Vec::new();
-        for f in &scenario.faults {
-            let (links, effect) = match &f.kind {
-                FaultKind::Partition { links } => (links, Effect::Cut),
-                FaultKind::Drop {
-                    links,
-                    probability,
-                    seed,
-                } => (
-                    links,
-                    Effect::Drop {
-                        probability: *probability,
-                        seed: *seed,
-                    },
-                ),
-                FaultKind::Delay { links, ticks } => (links, Effect::Delay { ticks: *ticks as u64 }),
-                _ => continue,
-            };
-            for &(from, to) in links {
-                if to == me {
-                    faults.push(LinkFault {
-                        from,
-                        start: f.start_tick,
-                        end: f.end_tick.unwrap_or(u64::MAX),
-                        effect,
-                    });
-                }
-            }
-        }
         let n = neighbours.len();
-        Self {
+        let mut inbox = Self {
             me,
             neighbours,
             stale_after: scenario.runtime.neighbour_stale_ticks as u64,
-            faults,
+            faults: Vec::new(),
             pending: vec![VecDeque::new(); n],
             latest: vec![None; n],
             last_sent: vec![None; n],
             stats: InboxStats::default(),
             out: Vec::with_capacity(n),
+        };
+        for f in &scenario.faults {
+            inbox.add_fault(&f.kind, f.start_tick, f.end_tick);
         }
+        inbox
+    }
+
+    /// Apply a link fault (`delay`, `drop`, `partition`) to the estimates
+    /// sent at ticks in `[start, end)` on the links of `kind` that end at
+    /// this receiver; other kinds and links are ignored. Used for the
+    /// scenario's faults and for live faults (`orchestrator delay ...`).
+    /// Returns how many links into this receiver it affects.
+    pub fn add_fault(&mut self, kind: &FaultKind, start: u64, end: Option<u64>) -> usize {
+        let (links, effect) = match kind {
+            FaultKind::Partition { links } => (links, Effect::Cut),
+            FaultKind::Drop {
+                links,
+                probability,
+                seed,
+            } => (
+                links,
+                Effect::Drop {
+                    probability: *probability,
+                    seed: *seed,
+                },
+            ),
+            FaultKind::Delay { links, ticks } => (
+                links,
+                Effect::Delay {
+                    ticks: *ticks as u64,
+                },
+            ),
+            _ => return 0,
+        };
+        let mut added = 0;
+        for &(from, to) in links {
+            if to == self.me {
+                self.faults.push(LinkFault {
+                    from,
+                    start,
+                    end: end.unwrap_or(u64::MAX),
+                    effect,
+                });
+                added += 1;
+            }
+        }
+        added
     }
 
     /// The graph neighbours this inbox listens to, ascending.
@@ -260,7 +277,10 @@ mod tests {
         assert_eq!(inbox.current(11).len(), 1);
         let stale = s.runtime.neighbour_stale_ticks as u64;
         assert_eq!(inbox.current(10 + stale).len(), 1);
-        assert!(inbox.current(11 + stale).is_empty(), "silent neighbour dropped");
+        assert!(
+            inbox.current(11 + stale).is_empty(),
+            "silent neighbour dropped"
+        );
     }
 
     #[test]
@@ -280,16 +300,22 @@ mod tests {
     #[test]
     fn delay_drop_and_partition_follow_the_schedule() {
         let mut s = paper_scenario();
+        s.runtime.neighbour_stale_ticks = 40;
         s.faults = vec![
             Fault {
                 start_tick: 100,
                 end_tick: Some(200),
-                kind: FaultKind::Delay { links: vec![(0, 2)], ticks: 30 },
+                kind: FaultKind::Delay {
+                    links: vec![(0, 2)],
+                    ticks: 30,
+                },
             },
             Fault {
                 start_tick: 100,
                 end_tick: Some(200),
-                kind: FaultKind::Partition { links: vec![(1, 2)] },
+                kind: FaultKind::Partition {
+                    links: vec![(1, 2)],
+                },
             },
         ];
         let mut inbox = Inbox::new(&s, 2);
@@ -303,14 +329,41 @@ mod tests {
         assert!(inbox.current(181 + 21).is_empty(), "both silent by now");
         inbox.receive(0, 200, c, z);
         inbox.receive(1, 200, c, z);
-        assert_eq!(inbox.current(201).len(), 2, "delay and partition over at their end tick");
+        assert_eq!(
+            inbox.current(201).len(),
+            2,
+            "delay and partition over at their end tick"
+        );
+
+        // A live fault added later acts like a scripted one.
+        let kind = FaultKind::Delay {
+            links: vec![(1, 2), (0, 3)],
+            ticks: 10,
+        };
+        assert_eq!(
+            inbox.add_fault(&kind, 300, Some(400)),
+            1,
+            "only the link into follower 3"
+        );
+        inbox.receive(1, 300, c, z);
+        assert!(inbox.current(301).iter().all(|e| e.id != 1), "delayed");
+        assert!(inbox.current(311).iter().any(|e| e.id == 1));
 
         let p = 0.3;
-        let lost = (0..10_000u64).filter(|&t| drop_decision(42, 0, 2, t, p)).count();
-        assert!((2_700..3_300).contains(&lost), "drop rate {lost}/10000 for p = {p}");
+        let lost = (0..10_000u64)
+            .filter(|&t| drop_decision(42, 0, 2, t, p))
+            .count();
+        assert!(
+            (2_700..3_300).contains(&lost),
+            "drop rate {lost}/10000 for p = {p}"
+        );
         assert_eq!(
-            (0..100).map(|t| drop_decision(42, 0, 2, t, p)).collect::<Vec<_>>(),
-            (0..100).map(|t| drop_decision(42, 0, 2, t, p)).collect::<Vec<_>>(),
+            (0..100)
+                .map(|t| drop_decision(42, 0, 2, t, p))
+                .collect::<Vec<_>>(),
+            (0..100)
+                .map(|t| drop_decision(42, 0, 2, t, p))
+                .collect::<Vec<_>>(),
             "seeded: the same decisions every time"
         );
     }

@@ -16,6 +16,21 @@
 //! (the plant only publishes tick k+1 after every command of tick k, so in
 //! lockstep each neighbour's tick-k estimate is already delivered when tick
 //! k+1 arrives: the run is deterministic).
+//!
+//! Faults, as in the in-process reference:
+//! - a scripted `corrupt` fault of this follower: for ticks in [start, end)
+//!   the agent sends what [`agent::corrupt_output`] makes of its output
+//!   (NaN, a command 10× outside U, or messages stamped 100 ticks old);
+//! - link faults act in the [`agent::inbox::Inbox`]: the scenario's from the
+//!   start, live ones (`<run>/faults`, published by the plant before the
+//!   world of their first tick) when they arrive;
+//! - after a stall (SIGSTOP/SIGCONT) the agent takes only the newest world
+//!   and publishes nothing for the ticks it missed;
+//! - a restarted agent (`LaunchConfig::restart`) starts fresh (controller and
+//!   inbox re-initialised) at the tick the plant publishes next;
+//! - a follower without a leader edge whose every neighbour is silent says
+//!   so in the run's log ([`AgentEvent::Note`]) and keeps predicting with its
+//!   own estimate.
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -33,10 +48,12 @@ use ipc_types::child::{self, EventWriter, Liveness, StopCause};
 use ipc_types::wait::{Backoff, WaitPolicy};
 use ipc_types::{
     agent_node_name, command_flags, control, services, status, AgentConnections, AgentEvent,
-    CommandMsg, ControlMsg, EstimateMsg, LaunchConfig, LeaderMsg, LinkStaleness, Percentiles,
-    QpCode, Role, ServiceNames, StatusMsg, WorldMsg, MAX_FOLLOWERS,
+    CommandMsg, ControlMsg, EstimateMsg, InboxCounts, LaunchConfig, LeaderMsg, LinkAge,
+    LinkFaultMsg, LinkStaleness, Percentiles, QpCode, Role, RunNote, ServiceNames, StatusMsg,
+    WorldMsg, MAX_FOLLOWERS,
 };
 use scenario::Mode;
+use scenario::{Corruption, FaultKind};
 
 fn main() -> ExitCode {
     let (cfg, mut events) = match child::start() {
@@ -96,12 +113,16 @@ struct Neighbour {
     svc: services::PubSub<EstimateMsg>,
     sub: Subscriber<ipc::Service, EstimateMsg, ()>,
     link: LinkStaleness,
+    /// Estimates that answer the current (or a later) world: held back until
+    /// the next tick.
+    held: std::collections::VecDeque<EstimateMsg>,
 }
 
 struct Ports {
     world_svc: services::PubSub<WorldMsg>,
     world: Subscriber<ipc::Service, WorldMsg, ()>,
     control: Subscriber<ipc::Service, ControlMsg, ()>,
+    faults: Subscriber<ipc::Service, LinkFaultMsg, ()>,
     leader: Option<(
         services::PubSub<LeaderMsg>,
         Subscriber<ipc::Service, LeaderMsg, ()>,
@@ -139,6 +160,13 @@ fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result
         .create()
         .map_err(|e| port_err(&names.control(), e))?;
     subscribed.push(names.control());
+    let faults_svc = services::faults(node, &names)?;
+    let faults = faults_svc
+        .subscriber_builder()
+        .name(&port)
+        .create()
+        .map_err(|e| port_err(&names.faults(), e))?;
+    subscribed.push(names.faults());
     // The leader service is opened only with a leader edge (a_i0 = 1).
     let leader = if sc.graph.has_leader_edge(i) {
         let svc = services::leader(node, &names)?;
@@ -171,6 +199,7 @@ fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result
                 to: i,
                 ..Default::default()
             },
+            held: std::collections::VecDeque::new(),
         });
     }
     let estimate_svc = services::estimate(node, &names, i)?;
@@ -218,6 +247,7 @@ fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result
         world_svc,
         world,
         control,
+        faults,
         leader,
         neighbours,
         estimate_svc,
@@ -232,18 +262,22 @@ fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result
 }
 
 /// Every port sees its peers (publishers we read from exist, subscribers we
-/// write to exist).
-fn connected(p: &Ports, degree: usize) -> bool {
-    p.world_svc.dynamic_config().number_of_publishers() >= 1
+/// write to exist). A restarted agent joins a running swarm in which some
+/// neighbours may be dead: it only needs the plant's side.
+fn connected(p: &Ports, degree: usize, restart: bool) -> bool {
+    let plant_side = p.world_svc.dynamic_config().number_of_publishers() >= 1
         && p.leader
             .as_ref()
             .is_none_or(|(s, _)| s.dynamic_config().number_of_publishers() >= 1)
-        && p.neighbours
-            .iter()
-            .all(|n| n.svc.dynamic_config().number_of_publishers() >= 1)
-        && p.estimate_svc.dynamic_config().number_of_subscribers() >= degree
         && p.command_svc.dynamic_config().number_of_subscribers() >= 1
-        && p.status_svc.dynamic_config().number_of_subscribers() >= 1
+        && p.status_svc.dynamic_config().number_of_subscribers() >= 1;
+    plant_side
+        && (restart
+            || (p
+                .neighbours
+                .iter()
+                .all(|n| n.svc.dynamic_config().number_of_publishers() >= 1)
+                && p.estimate_svc.dynamic_config().number_of_subscribers() >= degree))
 }
 
 fn ready_msg(p: &Ports, i: usize) -> StatusMsg {
@@ -285,6 +319,41 @@ fn stop_received(p: &Ports) -> Result<bool> {
         stop |= s.kind == control::STOP;
     }
     Ok(stop)
+}
+
+/// Live link faults from the plant into the inbox (only those into this agent act).
+fn take_link_faults(p: &Ports, inbox: &mut agent::inbox::Inbox) -> Result<()> {
+    while let Some(m) = p
+        .faults
+        .receive()
+        .map_err(|e| port_err("faults receive", e))?
+    {
+        let links = vec![(m.from as usize, m.to as usize)];
+        let kind = match m.kind {
+            ipc_types::link_kind::DELAY => FaultKind::Delay {
+                links,
+                ticks: m.delay_ticks.min(u64::from(u32::MAX)) as u32,
+            },
+            ipc_types::link_kind::DROP => FaultKind::Drop {
+                links,
+                probability: m.probability,
+                seed: m.seed,
+            },
+            ipc_types::link_kind::PARTITION => FaultKind::Partition { links },
+            _ => continue,
+        };
+        let end = (m.end_tick != u64::MAX).then_some(m.end_tick);
+        inbox.add_fault(&kind, m.start_tick, end);
+    }
+    Ok(())
+}
+
+/// The scripted corruption of follower `i` in effect at tick `k`, if any.
+fn corruption_at(schedule: &[(u64, u64, Corruption)], k: u64) -> Option<Corruption> {
+    schedule
+        .iter()
+        .find(|(s, e, _)| *s <= k && k < *e)
+        .map(|(_, _, how)| *how)
 }
 
 fn percentiles_us(mut v: Vec<u64>) -> Percentiles {
@@ -334,7 +403,9 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut backoff = Backoff::new(WaitPolicy::SETUP);
     let setup_timeout = Duration::from_secs(60);
     loop {
-        if newest_world(&ports, &mut world)? {
+        // A restarted agent joins a running realtime swarm: the plant
+        // accepts it on its READY, so announce before taking a world.
+        if (!cfg.restart || last_ready.is_some()) && newest_world(&ports, &mut world)? {
             break;
         }
         if stop_received(&ports)? {
@@ -343,7 +414,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         if let Err(c) = live.check() {
             return Ok(exit_of(c));
         }
-        if connected(&ports, degree) {
+        if connected(&ports, degree, cfg.restart) {
             if !announced {
                 let _ = ports.estimate.update_connections();
                 let _ = ports.command.update_connections();
@@ -375,6 +446,21 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     };
     let mut nb_buf: Vec<NeighbourEstimate> = Vec::with_capacity(degree);
     let mut inbox = agent::inbox::Inbox::new(sc, i);
+    let leader_edge = sc.graph.has_leader_edge(i);
+    let u_max = V3::from(sc.safety.u_max);
+    let corrupt: Vec<(u64, u64, Corruption)> = sc
+        .faults
+        .iter()
+        .filter_map(|f| match f.kind {
+            FaultKind::Corrupt { agent, how } if agent == i => {
+                Some((f.start_tick, f.end_tick.unwrap_or(u64::MAX), how))
+            }
+            _ => None,
+        })
+        .collect();
+    let mut cut_off = false;
+    let mut estimate_errors = 0u64;
+    let mut last_status = Instant::now();
     let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(world.obstacles().len());
     let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
     let mut leader_latest: Option<LeaderMsg> = None;
@@ -382,194 +468,290 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut ticks = 0u64;
     let mut last_tick: Option<u64> = None;
-    let exit =
-        'ticks: loop {
-            let k = world.tick;
-            if last_tick.is_some_and(|l| k <= l) {
-                bail!("world tick {k} after tick {last_tick:?}");
-            }
-            last_tick = Some(k);
-            let started = Instant::now();
-            if delay_ns.len() < delay_ns.capacity() {
-                delay_ns.push(ipc_types::wait::monotonic_ns().saturating_sub(world.published_ns));
-            }
+    let exit = 'ticks: loop {
+        let k = world.tick;
+        if last_tick.is_some_and(|l| k <= l) {
+            bail!("world tick {k} after tick {last_tick:?}");
+        }
+        last_tick = Some(k);
+        let started = Instant::now();
+        if delay_ns.len() < delay_ns.capacity() {
+            delay_ns.push(ipc_types::wait::monotonic_ns().saturating_sub(world.published_ns));
+        }
 
-            // Leader of tick k (published before the world), only with a leader edge.
-            let leader = match &ports.leader {
-                Some((_, sub)) => {
-                    while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
-                        if s.tick <= k {
-                            leader_latest = Some(*s);
+        // Leader of tick k (published before the world), only with a leader edge.
+        let leader = match &ports.leader {
+            Some((_, sub)) => {
+                while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
+                    if s.tick <= k {
+                        leader_latest = Some(*s);
+                    }
+                }
+                leader_latest.map(|l| LeaderView {
+                    p: V3::from(l.p),
+                    v: V3::from(l.v),
+                })
+            }
+            None => None,
+        };
+
+        // Live link faults first (the plant sent them before this world).
+        take_link_faults(&ports, &mut inbox)?;
+
+        // Neighbours' estimates: everything that arrived goes into the
+        // inbox (the same `agent::inbox::Inbox` as in-process: one-tick
+        // delay, link faults, staleness rule); it yields the usable ones
+        // of tick k, sorted by id.
+        // A neighbour that died (or is being cleaned up) can make a
+        // receive fail: that link is silent, not this agent's failure.
+        // Only estimates sent for an older world count (one-tick delay,
+        // as in the reference), whatever tick they claim.
+        for nb in &mut ports.neighbours {
+            while nb.held.front().is_some_and(|e| e.answers_before(k)) {
+                if let Some(e) = nb.held.pop_front() {
+                    inbox.receive(nb.id, e.tick, V3::from(e.chi), V3::from(e.zeta));
+                }
+            }
+            loop {
+                match nb.sub.receive() {
+                    Ok(Some(s)) => {
+                        if s.agent as usize != nb.id {
+                            continue;
+                        }
+                        if nb.held.is_empty() && s.answers_before(k) {
+                            inbox.receive(nb.id, s.tick, V3::from(s.chi), V3::from(s.zeta));
+                        } else {
+                            nb.held.push_back(*s);
                         }
                     }
-                    leader_latest.map(|l| LeaderView {
-                        p: V3::from(l.p),
-                        v: V3::from(l.v),
-                    })
+                    Ok(None) => break,
+                    Err(e) => {
+                        estimate_errors += 1;
+                        if estimate_errors.is_power_of_two() {
+                            child::log(&me, &format!("estimate/{} receive: {e:?}", nb.id));
+                        }
+                        break;
+                    }
                 }
-                None => None,
+            }
+        }
+        nb_buf.clear();
+        nb_buf.extend_from_slice(inbox.current(k));
+        let stale = nb_buf.len() < degree;
+        // Cut off from every path to the leader (the same rule and words
+        // as orchestrator::inprocess): keeps predicting with its own estimate.
+        let lost = k > 0 && !leader_edge && nb_buf.is_empty() && degree > 0;
+        if lost != cut_off {
+            let text = if lost {
+                format!(
+                        "t={:.3} follower {}: no path to the leader (every neighbour silent); predicting with its own estimate",
+                        world.t,
+                        i + 1
+                    )
+            } else {
+                format!(
+                    "t={:.3} follower {}: hears a neighbour again",
+                    world.t,
+                    i + 1
+                )
             };
-
-            // Neighbours' estimates: everything that arrived goes into the
-            // inbox (the same `agent::inbox::Inbox` as in-process: one-tick
-            // delay, link faults, staleness rule); it yields the usable ones
-            // of tick k, sorted by id.
-            for nb in &ports.neighbours {
-                while let Some(s) = nb
-                    .sub
-                    .receive()
-                    .map_err(|e| port_err("estimate receive", e))?
-                {
-                    if s.agent as usize == nb.id {
-                        inbox.receive(nb.id, s.tick, V3::from(s.chi), V3::from(s.zeta));
+            events.send(&AgentEvent::Note {
+                agent: i,
+                note: RunNote {
+                    tick: k,
+                    order: i + 1,
+                    text,
+                },
+            });
+        }
+        cut_off = lost;
+        if k > 0 {
+            for (nb, age) in ports.neighbours.iter_mut().zip(inbox.ages(k)) {
+                match age {
+                    Some(a) if a <= neighbour_stale => {
+                        if a > 1 {
+                            nb.link.stale_ticks += 1;
+                        }
+                        nb.link.max_age_ticks = nb.link.max_age_ticks.max(a - 1);
                     }
+                    Some(a) => {
+                        nb.link.missing_ticks += 1;
+                        nb.link.max_age_ticks = nb.link.max_age_ticks.max(a - 1);
+                    }
+                    None => nb.link.missing_ticks += 1,
                 }
             }
-            nb_buf.clear();
-            nb_buf.extend_from_slice(inbox.current(k));
-            let stale = nb_buf.len() < degree;
-            if k > 0 {
-                for (nb, age) in ports.neighbours.iter_mut().zip(inbox.ages(k)) {
-                    match age {
-                        Some(a) if a <= neighbour_stale => {
-                            if a > 1 {
-                                nb.link.stale_ticks += 1;
-                            }
-                            nb.link.max_age_ticks = nb.link.max_age_ticks.max(a - 1);
-                        }
-                        Some(a) => {
-                            nb.link.missing_ticks += 1;
-                            nb.link.max_age_ticks = nb.link.max_age_ticks.max(a - 1);
-                        }
-                        None => nb.link.missing_ticks += 1,
-                    }
-                }
-            }
+        }
 
-            let me_state = match world.followers().get(i) {
-                Some(s) => *s,
-                None => bail!("world of tick {k} has {} followers", world.n_followers),
-            };
-            let p = V3::from(me_state.p);
-            let v = V3::from(me_state.v);
-            all_obstacles.clear();
-            all_obstacles.extend(world.obstacles().iter().enumerate().map(|(id, o)| {
-                ObstacleView {
+        let me_state = match world.followers().get(i) {
+            Some(s) => *s,
+            None => bail!("world of tick {k} has {} followers", world.n_followers),
+        };
+        let p = V3::from(me_state.p);
+        let v = V3::from(me_state.v);
+        all_obstacles.clear();
+        all_obstacles.extend(
+            world
+                .obstacles()
+                .iter()
+                .enumerate()
+                .map(|(id, o)| ObstacleView {
                     id,
                     p: V3::from(o.p),
                     v: V3::from(o.v),
                     a: V3::from(o.a),
                     radius: o.radius,
-                }
-            }));
-            // Every obstacle and peer: the controller applies the sensing radius
-            // itself (exactly like orchestrator::inprocess).
-            all_peers.clear();
-            if avoidance {
-                all_peers.extend(
-                    world
-                        .followers()
-                        .iter()
-                        .enumerate()
-                        .filter(|(j, _)| *j != i)
-                        .map(|(id, f)| PeerView {
-                            id,
-                            p: V3::from(f.p),
-                            v: V3::from(f.v),
-                        }),
-                );
-            }
-            let input = AgentInput {
+                }),
+        );
+        // Every obstacle and peer: the controller applies the sensing radius
+        // itself (exactly like orchestrator::inprocess).
+        all_peers.clear();
+        if avoidance {
+            all_peers.extend(
+                world
+                    .followers()
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .map(|(id, f)| PeerView {
+                        id,
+                        p: V3::from(f.p),
+                        v: V3::from(f.v),
+                    }),
+            );
+        }
+        let input = AgentInput {
+            tick: k,
+            t: world.t,
+            p,
+            v,
+            leader,
+            neighbours: &nb_buf,
+            obstacles: &all_obstacles,
+            peers: &all_peers,
+        };
+        let out = controller.step(&input);
+        // A scripted corruption replaces what is sent (the reference's rule).
+        let (cmd, stamp, chi, zeta) = match corruption_at(&corrupt, k) {
+            Some(how) => agent::corrupt_output(how, k, &out, &u_max),
+            None => (Some(out.u), k, out.chi, out.zeta),
+        };
+
+        // Estimate first, then the command (the plant's tick k+1 then implies
+        // this estimate is delivered).
+        ports
+            .estimate
+            .send_copy({
+                let mut e = EstimateMsg {
+                    tick: stamp,
+                    agent: i as u32,
+                    _reserved: 0,
+                    chi: chi.into(),
+                    zeta: zeta.into(),
+                };
+                e.set_world_tick(k);
+                e
+            })
+            .map_err(|e| port_err("estimate send", e))?;
+        let elapsed = started.elapsed().as_nanos() as u64;
+        let qp_status = match out.qp.status {
+            QpStatus::Disabled => QpCode::Disabled,
+            QpStatus::Skipped => QpCode::Skipped,
+            QpStatus::Solved => QpCode::Solved,
+            QpStatus::Relaxed => QpCode::Relaxed,
+            QpStatus::Failed => QpCode::Failed,
+        };
+        ports
+            .command
+            .send_copy(CommandMsg {
+                tick: stamp,
+                agent: i as u32,
+                qp_status: qp_status as u32,
+                u: cmd.unwrap_or(out.u).into(),
+                u_nominal: out.u_nominal.into(),
+                chi: out.chi.into(),
+                zeta: out.zeta.into(),
+                theta_hat: out.theta_hat.into(),
+                solve_us: out.qp.solve_us,
+                active_rows: out.qp.active_rows,
+                rows: out.qp.rows,
+                flags: if stale { command_flags::STALE } else { 0 },
+                _reserved: 0,
+                step_ns: elapsed,
+            })
+            .map_err(|e| port_err("command send", e))?;
+        if step_ns.len() < step_ns.capacity() {
+            step_ns.push(elapsed);
+        }
+        ticks += 1;
+        if ticks.is_multiple_of(32) && last_status.elapsed() >= Duration::from_millis(100) {
+            last_status = Instant::now();
+            let ages = inbox.ages(k);
+            events.send(&AgentEvent::Status {
+                agent: i,
                 tick: k,
-                t: world.t,
-                p,
-                v,
-                leader,
-                neighbours: &nb_buf,
-                obstacles: &all_obstacles,
-                peers: &all_peers,
-            };
-            let out = controller.step(&input);
+                links: ports
+                    .neighbours
+                    .iter()
+                    .zip(ages)
+                    .map(|(nb, age)| LinkAge {
+                        from: nb.id,
+                        to: i,
+                        age_ticks: age,
+                        silent: age.is_none_or(|a| a > neighbour_stale),
+                    })
+                    .collect(),
+            });
+        }
 
-            // Estimate first, then the command (the plant's tick k+1 then implies
-            // this estimate is delivered).
-            ports
-                .estimate
-                .send_copy(EstimateMsg {
-                    tick: k,
-                    agent: i as u32,
-                    _reserved: 0,
-                    chi: out.chi.into(),
-                    zeta: out.zeta.into(),
-                })
-                .map_err(|e| port_err("estimate send", e))?;
-            let elapsed = started.elapsed().as_nanos() as u64;
-            let qp_status = match out.qp.status {
-                QpStatus::Disabled => QpCode::Disabled,
-                QpStatus::Skipped => QpCode::Skipped,
-                QpStatus::Solved => QpCode::Solved,
-                QpStatus::Relaxed => QpCode::Relaxed,
-                QpStatus::Failed => QpCode::Failed,
-            };
-            ports
-                .command
-                .send_copy(CommandMsg {
-                    tick: k,
-                    agent: i as u32,
-                    qp_status: qp_status as u32,
-                    u: out.u.into(),
-                    u_nominal: out.u_nominal.into(),
-                    chi: out.chi.into(),
-                    zeta: out.zeta.into(),
-                    theta_hat: out.theta_hat.into(),
-                    solve_us: out.qp.solve_us,
-                    active_rows: out.qp.active_rows,
-                    rows: out.qp.rows,
-                    flags: if stale { command_flags::STALE } else { 0 },
-                    _reserved: 0,
-                    step_ns: elapsed,
-                })
-                .map_err(|e| port_err("command send", e))?;
-            if step_ns.len() < step_ns.capacity() {
-                step_ns.push(elapsed);
+        // Wait for the next world. Realtime: sleep until shortly before
+        // it is due (one tick after this one arrived), then poll, then
+        // block on the plant's wake-up event.
+        if cfg.mode == Mode::Realtime {
+            let due = started + tick_len;
+            let now = Instant::now();
+            if due > now + REALTIME_WAKE_AHEAD {
+                std::thread::sleep(due - now - REALTIME_WAKE_AHEAD);
             }
-            ticks += 1;
-
-            // Wait for the next world. Realtime: sleep until shortly before
-            // it is due (one tick after this one arrived), then poll, then
-            // block on the plant's wake-up event.
-            if cfg.mode == Mode::Realtime {
-                let due = started + tick_len;
-                let now = Instant::now();
-                if due > now + REALTIME_WAKE_AHEAD {
-                    std::thread::sleep(due - now - REALTIME_WAKE_AHEAD);
-                }
+        }
+        let mut backoff = Backoff::new(policy);
+        loop {
+            if newest_world(&ports, &mut world)? {
+                break;
             }
-            let mut backoff = Backoff::new(policy);
-            loop {
-                if newest_world(&ports, &mut world)? {
-                    break;
-                }
-                if backoff.polls() % 16 == 15 && stop_received(&ports)? {
+            if backoff.polls() % 16 == 15 && stop_received(&ports)? {
+                break 'ticks Exit::Clean;
+            }
+            if let Err(c) = live.check() {
+                // The plant's stop may be waiting: a clean end, not a loss.
+                if stop_received(&ports)? {
                     break 'ticks Exit::Clean;
                 }
-                if let Err(c) = live.check() {
-                    break 'ticks exit_of(c);
-                }
-                match &ports.wake {
-                    Some(l) => backoff.idle(|nap| {
-                        let _ = l.timed_wait(|_| {}, nap);
-                    }),
-                    None => backoff.idle_sleep(),
-                }
+                break 'ticks exit_of(c);
             }
-        };
+            match &ports.wake {
+                Some(l) => backoff.idle(|nap| {
+                    let _ = l.timed_wait(|_| {}, nap);
+                }),
+                None => backoff.idle_sleep(),
+            }
+        }
+    };
     events.send(&AgentEvent::Done {
         agent: i,
         ticks,
         links: ports.neighbours.iter().map(|n| n.link).collect(),
         step_us: percentiles_us(step_ns),
         world_delay_us: percentiles_us(delay_ns),
+        inbox: {
+            let st = inbox.stats();
+            InboxCounts {
+                received: st.received,
+                dropped_by_fault: st.dropped_by_fault,
+                delayed_by_fault: st.delayed_by_fault,
+                rejected: st.rejected,
+            }
+        },
     });
     drop(ports);
     drop(node);

@@ -14,6 +14,7 @@ use std::fs::File;
 use std::io::{BufRead, Write};
 use std::os::fd::FromRawFd;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -48,6 +49,20 @@ impl StopCause {
 static SIGNALLED: AtomicBool = AtomicBool::new(false);
 /// 0 = none, else a `StopCause` code set by the stdin watcher.
 static STDIN_STOP: AtomicU8 = AtomicU8::new(0);
+/// Other lines from the orchestrator (commands), and a cheap "any?" flag.
+static COMMANDS: Mutex<Vec<String>> = Mutex::new(Vec::new());
+static HAS_COMMANDS: AtomicBool = AtomicBool::new(false);
+
+/// Lines other than `stop` the orchestrator wrote on stdin since the last
+/// call (e.g. [`crate::PlantCommand`]s). One atomic load when there are none.
+pub fn take_commands() -> Vec<String> {
+    if !HAS_COMMANDS.load(Ordering::Acquire) {
+        return Vec::new();
+    }
+    let mut q = COMMANDS.lock().unwrap_or_else(|e| e.into_inner());
+    HAS_COMMANDS.store(false, Ordering::Release);
+    std::mem::take(&mut *q)
+}
 
 extern "C" fn on_term(_sig: libc::c_int) {
     SIGNALLED.store(true, Ordering::SeqCst);
@@ -128,6 +143,11 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
                         let _ =
                             STDIN_STOP.compare_exchange(0, 1, Ordering::SeqCst, Ordering::SeqCst);
                     }
+                    Ok(_) if !line.trim().is_empty() => {
+                        let mut q = COMMANDS.lock().unwrap_or_else(|e| e.into_inner());
+                        q.push(line.trim().to_string());
+                        HAS_COMMANDS.store(true, Ordering::Release);
+                    }
                     Ok(_) => {}
                 }
             }
@@ -197,6 +217,26 @@ pub fn pid_alive(pid: u32) -> bool {
     }
 }
 
+/// The scheduler state letter of process `pid` (`R`, `S`, `T` stopped,
+/// `t` traced, `Z` zombie, ...), None if it does not exist.
+pub fn proc_state(pid: u32) -> Option<char> {
+    if pid == 0 {
+        return None;
+    }
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let i = s.rfind(')')?;
+    s[i + 1..].trim_start().chars().next()
+}
+
+/// Send `sig` to `pid` (no-op for pid 0). True if the signal was sent.
+pub fn send_signal(pid: u32, sig: i32) -> bool {
+    if pid == 0 {
+        return false;
+    }
+    // SAFETY: kill(2) with plain integers.
+    unsafe { libc::kill(pid as libc::pid_t, sig) == 0 }
+}
+
 /// Periodic liveness check of the orchestrator (and the plant, for agents).
 pub struct Liveness {
     orchestrator: u32,
@@ -256,5 +296,7 @@ mod tests {
         assert!(!pid_alive(0));
         // pid_max is at most 2^22 on Linux.
         assert!(!pid_alive(4_194_304 + 17));
+        assert!(matches!(proc_state(std::process::id()), Some('R' | 'S')));
+        assert_eq!(proc_state(4_194_304 + 17), None);
     }
 }

@@ -68,9 +68,92 @@ pub struct DeadAgent {
     pub reason: String,
 }
 
+/// One line of the run's log (`summary.json` → `events`), stamped with the
+/// tick it happened at; `order` sorts lines of one tick as the in-process
+/// reference writes them (0: the plant's kills and restarts, then i + 1 for
+/// follower i's own reports).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunNote {
+    pub tick: u64,
+    pub order: usize,
+    pub text: String,
+}
+
+/// A follower as the plant sees it right now (`orchestrator status`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentLive {
+    pub agent: usize,
+    pub pid: u32,
+    /// `ok`, `stale`, `hold`, `brake`, `dead`, `stalled`, `restarting`.
+    pub state: String,
+    /// Ticks since the newest command of this agent arrived (None: none yet).
+    pub command_age_ticks: Option<u64>,
+    /// Realtime: ticks whose command missed its deadline.
+    pub missed: u64,
+}
+
+/// The plant's periodic state report (about every 100 ms of wall time).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantStatus {
+    pub tick: u64,
+    pub t: f64,
+    pub total: u64,
+    pub agents: Vec<AgentLive>,
+    /// Realtime: ticks with at least one missed command.
+    pub missed_ticks: u64,
+    /// Invalid commands rejected so far (non-finite or outside U).
+    pub rejected_commands: u64,
+}
+
+/// Age of the newest usable estimate on one link, as its receiver sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkAge {
+    pub from: usize,
+    pub to: usize,
+    /// Ticks since the estimate was sent (None: nothing received yet).
+    pub age_ticks: Option<u64>,
+    /// Older than `runtime.neighbour_stale_ticks`: dropped from the sums (16).
+    pub silent: bool,
+}
+
+/// What an agent's inbox did with its neighbours' estimates
+/// (`agent::inbox::InboxStats`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct InboxCounts {
+    pub received: u64,
+    pub dropped_by_fault: u64,
+    pub delayed_by_fault: u64,
+    /// Non-finite or out-of-order estimates rejected.
+    pub rejected: u64,
+}
+
+/// An agent process that ended during the run (killed, crashed, fenced).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentExit {
+    pub agent: usize,
+    pub pid: u32,
+    /// "killed by signal 9 (SIGKILL)", "exited with status 0", ...
+    pub exit: String,
+    /// The plant's tick when the orchestrator reaped it (from its progress reports).
+    pub near_tick: u64,
+}
+
+/// Orchestrator → plant (one JSON line on the plant's stdin): a live fault,
+/// applied at the start of the plant's next tick exactly like a scripted one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum PlantCommand {
+    /// Start `kind` now, for `duration_ticks` (None: to the end of the run).
+    Fault {
+        kind: scenario::FaultKind,
+        duration_ticks: Option<u64>,
+    },
+    /// Start the (dead) agent again, fresh.
+    Restart { agent: usize },
+}
+
 /// Final report of the plant.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PlantDone<M> {
+pub struct PlantDone<M, F = serde_json::Value> {
     /// `plant::record::RunMetrics`.
     pub metrics: M,
     /// Ticks integrated.
@@ -93,11 +176,22 @@ pub struct PlantDone<M> {
     pub dead_agents: Vec<DeadAgent>,
     /// Wall time of the tick loop (tick 0 to the end), seconds.
     pub loop_wall_s: f64,
+    /// One report per fault, scripted then live (`plant::faultlog::FaultReport`).
+    pub faults: Vec<F>,
+    /// The plant's lines of the run log (kills, restarts, losses).
+    #[serde(default)]
+    pub notes: Vec<RunNote>,
+    /// Commands rejected by the failsafe (non-finite or outside U).
+    #[serde(default)]
+    pub rejected_commands: u64,
+    /// Commands stamped with a tick other than the current one (out of order).
+    #[serde(default)]
+    pub out_of_order_commands: u64,
 }
 
 /// Events of the plant process.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum PlantEvent<M> {
+pub enum PlantEvent<M, F = serde_json::Value> {
     /// Every agent is connected; tick 0 starts now.
     Ready {
         wiring: Vec<ServiceWiring>,
@@ -105,10 +199,16 @@ pub enum PlantEvent<M> {
     },
     /// `tick` of `total` ticks done.
     Progress { tick: u64, total: u64 },
-    /// An agent stopped answering (input forced to zero from then on).
+    /// An agent stopped answering (the failsafe flies its UAV from then on).
     AgentDead(DeadAgent),
+    /// Start agent `agent` again (a restart): the orchestrator spawns a
+    /// fresh process; the plant has removed the dead node's iceoryx2
+    /// resources and waits for the new agent's readiness.
+    Respawn { agent: usize, tick: u64 },
+    /// Periodic state (for `orchestrator status`).
+    Status(PlantStatus),
     /// The run's files are written.
-    Done(Box<PlantDone<M>>),
+    Done(Box<PlantDone<M, F>>),
     /// A fatal error; the plant exits non-zero after this.
     Error { message: String },
 }
@@ -126,10 +226,24 @@ pub enum AgentEvent {
         step_us: Percentiles,
         /// Plant publishes the world → this agent has received it, µs.
         world_delay_us: Percentiles,
+        /// What the inbox accepted and rejected.
+        #[serde(default)]
+        inbox: InboxCounts,
     },
     Error {
         agent: usize,
         message: String,
+    },
+    /// A line for the run's log (e.g. cut off from the leader), sent at once.
+    Note {
+        agent: usize,
+        note: RunNote,
+    },
+    /// Periodic link ages (for `orchestrator status`).
+    Status {
+        agent: usize,
+        tick: u64,
+        links: Vec<LinkAge>,
     },
 }
 
@@ -172,6 +286,10 @@ mod tests {
             max_lateness_us: 0.0,
             dead_agents: vec![],
             loop_wall_s: 0.5,
+            faults: vec![],
+            notes: vec![],
+            rejected_commands: 0,
+            out_of_order_commands: 0,
         }));
         let line = to_line(&ev);
         assert!(line.ends_with('\n'));
@@ -183,6 +301,24 @@ mod tests {
                 }
             }
             other => panic!("wrong event {other:?}"),
+        }
+    }
+
+    #[test]
+    fn plant_commands_round_trip() {
+        let cmds = [
+            PlantCommand::Fault {
+                kind: scenario::FaultKind::Delay {
+                    links: vec![(1, 2)],
+                    ticks: 30,
+                },
+                duration_ticks: Some(500),
+            },
+            PlantCommand::Restart { agent: 3 },
+        ];
+        for c in cmds {
+            let back: PlantCommand = from_line(&to_line(&c)).unwrap();
+            assert_eq!(back, c);
         }
     }
 }

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::IpcError;
 
 /// Version of the launch/message protocol; a child refuses a different one.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Directory under which every run gets its own iceoryx2 root.
 pub const IOX_ROOT_BASE: &str = "/tmp/safeswarm-iox2";
@@ -215,6 +215,10 @@ pub struct LaunchConfig {
     /// Realtime mode: run under SCHED_FIFO with this priority (1–99) if the
     /// system permits it (else normal scheduling, with a warning in the log).
     pub rt_priority: Option<i32>,
+    /// An agent started again during a run (restart after a kill): it joins
+    /// at the plant's current tick, with a fresh controller and inbox, and
+    /// does not wait for neighbours that may be dead.
+    pub restart: bool,
 }
 
 impl LaunchConfig {

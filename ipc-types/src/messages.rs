@@ -105,11 +105,32 @@ pub struct LeaderMsg {
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("safeswarm::EstimateMsg.v1")]
 pub struct EstimateMsg {
+    /// The tick the sender claims (a corrupt sender may lie: `out_of_order`).
     pub tick: u64,
     pub agent: u32,
+    /// Transport framing, written by the agent runtime, not the controller:
+    /// the low 32 bits of the world tick this estimate answers (see
+    /// [`EstimateMsg::answers_before`]). Kept under this name because other
+    /// code builds the struct literally.
     pub _reserved: u32,
     pub chi: [f64; 3],
     pub zeta: [f64; 3],
+}
+
+impl EstimateMsg {
+    /// The world-tick framing of [`EstimateMsg::_reserved`].
+    pub fn set_world_tick(&mut self, k: u64) {
+        self._reserved = k as u32;
+    }
+
+    /// Was this estimate sent while its sender processed a world older than
+    /// `k`? A receiver at world k uses only those (the reference's one-tick
+    /// delay), whatever tick the estimate claims, so an estimate that
+    /// arrives early — a fast neighbour already done with world k — waits
+    /// for the next tick. Exact for ticks less than 2^31 apart.
+    pub fn answers_before(&self, k: u64) -> bool {
+        ((k as u32).wrapping_sub(self._reserved) as i32) > 0
+    }
 }
 
 /// Outcome of the agent's safety QP, as a shared-memory code.
@@ -193,6 +214,38 @@ pub struct ControlMsg {
     pub tick: u64,
 }
 
+/// Codes of [`LinkFaultMsg::kind`].
+pub mod link_kind {
+    pub const DELAY: u32 = 0;
+    pub const DROP: u32 = 1;
+    pub const PARTITION: u32 = 2;
+}
+
+/// A live link fault (`orchestrator delay|drop|partition RUN ...`), plant →
+/// agents on `<run>/faults`: the receiver `to` applies it in its inbox
+/// (`agent::inbox::Inbox::add_fault`) to the estimates sent by `from` at
+/// ticks in `[start_tick, end_tick)`. The plant publishes it before the
+/// world of `start_tick`, so the fault acts from a tick boundary.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("safeswarm::LinkFaultMsg.v1")]
+pub struct LinkFaultMsg {
+    /// [`link_kind`] code.
+    pub kind: u32,
+    pub _reserved: u32,
+    /// The directed link `from → to` (0-based followers).
+    pub from: u32,
+    pub to: u32,
+    pub start_tick: u64,
+    /// `u64::MAX`: to the end of the run.
+    pub end_tick: u64,
+    /// DELAY: extra ticks before an estimate becomes usable.
+    pub delay_ticks: u64,
+    /// DROP: loss probability and seed of the drop decision.
+    pub probability: f64,
+    pub seed: u64,
+}
+
 /// Codes of [`StatusMsg::kind`].
 pub mod status {
     /// Every port of the agent exists and sees its peers; repeated until the
@@ -254,6 +307,7 @@ mod tests {
                 <EstimateMsg as ZeroCopySend>::type_name(),
                 <CommandMsg as ZeroCopySend>::type_name(),
                 <ControlMsg as ZeroCopySend>::type_name(),
+                <LinkFaultMsg as ZeroCopySend>::type_name(),
                 <StatusMsg as ZeroCopySend>::type_name(),
             ]
         };
@@ -264,6 +318,17 @@ mod tests {
         sorted.sort();
         sorted.dedup();
         assert_eq!(sorted.len(), names.len());
+    }
+
+    #[test]
+    fn estimate_framing_orders_world_ticks() {
+        let mut e = EstimateMsg::default();
+        e.set_world_tick(41);
+        assert!(e.answers_before(42));
+        assert!(!e.answers_before(41));
+        assert!(!e.answers_before(40));
+        e.set_world_tick(u32::MAX as u64);
+        assert!(e.answers_before(u32::MAX as u64 + 1), "wraps");
     }
 
     #[test]

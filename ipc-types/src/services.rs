@@ -11,6 +11,7 @@
 //! | `safeswarm/R/command/<i>` | pub-sub [`CommandMsg`] | agent i → plant |
 //! | `safeswarm/R/status` | pub-sub [`StatusMsg`] | every agent → plant |
 //! | `safeswarm/R/control` | pub-sub [`ControlMsg`] | plant → every agent |
+//! | `safeswarm/R/faults` | pub-sub [`LinkFaultMsg`] | plant → every agent (live link faults) |
 //! | `safeswarm/R/wake` | event | plant → every agent (realtime wake-up) |
 //!
 //! Indices `<i>` are 0-based follower indices. Every service is sized for
@@ -65,6 +66,9 @@ impl ServiceNames {
     }
     pub fn control(&self) -> String {
         format!("{}/control", self.base)
+    }
+    pub fn faults(&self) -> String {
+        format!("{}/faults", self.base)
     }
     pub fn wake(&self) -> String {
         format!("{}/wake", self.base)
@@ -178,6 +182,21 @@ pub fn control(
     n: &ServiceNames,
 ) -> Result<PubSub<ControlMsg>, IpcError> {
     pub_sub(node, &n.control(), FAN_OUT)
+}
+/// `<run>/faults`: live link faults, plant → every agent. A deep buffer:
+/// one message per affected link, all sent between two ticks.
+pub fn faults(
+    node: &Node<ipc::Service>,
+    n: &ServiceNames,
+) -> Result<PubSub<LinkFaultMsg>, IpcError> {
+    pub_sub(
+        node,
+        &n.faults(),
+        Sizing {
+            buffer: MAX_FOLLOWERS,
+            ..FAN_OUT
+        },
+    )
 }
 /// `<run>/wake`: the plant's per-tick wake-up for agents that block (realtime).
 pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcError> {

@@ -7,6 +7,7 @@
 pub mod bench;
 pub mod figures;
 pub mod inprocess;
+pub mod live;
 pub mod multiproc;
 pub mod report;
 pub mod rundir;

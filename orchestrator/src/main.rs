@@ -1,7 +1,15 @@
 //! `orchestrator`: the command line of safeswarm.
 //!
-//! Exit status: 0 the run completed; 1 error (bad scenario, I/O, ...);
-//! 2 usage error; 3 a child process failed; 130 interrupted (Ctrl-C/SIGTERM).
+//! Exit status: 0 the run completed (also when agents were killed or
+//! crashed during it: those are faults, reported in summary.json); 1 error
+//! (bad scenario, I/O, a live command refused, ...); 2 usage error; 3 the
+//! plant process failed; 130 interrupted (Ctrl-C/SIGTERM).
+//!
+//! Live control of a running multi-process run from another terminal (RUN
+//! is its run directory; followers 1..N; durations `200ms`, `2s`, `30ticks`):
+//! `orchestrator kill RUN AGENT`, `restart RUN AGENT`, `stall RUN AGENT 200ms`,
+//! `delay RUN FROM TO 30ms [--for 10s]` (TO = `all`: every outgoing link),
+//! `drop RUN FROM TO P`, `partition RUN FROM TO`, `status RUN`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,6 +20,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use orchestrator::live::{self, Request};
 use orchestrator::report::{self, Ending, Percentiles, RunInfo};
 use orchestrator::{figures, inprocess, multiproc, rundir};
 use scenario::{Mode, Scenario};
@@ -78,6 +87,58 @@ enum Command {
     /// One process of a benchmark (started by `bench`, configured on stdin).
     #[command(hide = true)]
     BenchNode,
+    /// SIGKILL a follower's agent process of a running run (like `kill -9`).
+    Kill {
+        /// The run directory.
+        run: PathBuf,
+        /// Follower 1..N.
+        agent: usize,
+    },
+    /// Start a dead follower's agent again, fresh.
+    Restart { run: PathBuf, agent: usize },
+    /// SIGSTOP a follower's agent for a duration (e.g. 200ms, 2s, 300ticks), then SIGCONT.
+    Stall {
+        run: PathBuf,
+        agent: usize,
+        duration: String,
+    },
+    /// Deliver the estimates FROM → TO late by DELAY (e.g. 30ms or 30ticks).
+    Delay {
+        run: PathBuf,
+        from: usize,
+        /// Receiving follower, or `all` for every outgoing link of FROM.
+        to: String,
+        delay: String,
+        /// How long (default: to the end of the run).
+        #[arg(long = "for")]
+        for_: Option<String>,
+    },
+    /// Lose each estimate FROM → TO with probability P (seeded).
+    Drop {
+        run: PathBuf,
+        from: usize,
+        to: String,
+        probability: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long = "for")]
+        for_: Option<String>,
+    },
+    /// Cut the link FROM → TO.
+    Partition {
+        run: PathBuf,
+        from: usize,
+        to: String,
+        #[arg(long = "for")]
+        for_: Option<String>,
+    },
+    /// Current tick, who is alive, staleness of each link.
+    Status {
+        run: PathBuf,
+        /// Print the raw JSON reply.
+        #[arg(long)]
+        json: bool,
+    },
     /// Validate a scenario file and print what it describes.
     Check {
         scenario: PathBuf,
@@ -98,8 +159,93 @@ fn main() -> ExitCode {
     }
 }
 
+/// `all` or a follower number.
+fn link_to(s: &str) -> Result<Option<usize>> {
+    if s.eq_ignore_ascii_case("all") {
+        return Ok(None);
+    }
+    s.parse()
+        .map(Some)
+        .with_context(|| format!("TO must be a follower number or `all`, got {s:?}"))
+}
+
+/// Send a live request and print the answer.
+fn live_command(run: &std::path::Path, req: Request, raw: bool) -> Result<ExitCode> {
+    let is_status = req == Request::Status;
+    let v = live::request(run, &req)?;
+    if v["ok"] != true {
+        anyhow::bail!("{}", v["error"].as_str().unwrap_or("refused"));
+    }
+    if raw {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else if is_status {
+        print!("{}", live::format_status(&v));
+    } else {
+        println!("{}", v["message"].as_str().unwrap_or("ok"));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
+        Command::Kill { run, agent } => live_command(&run, Request::Kill { agent }, false),
+        Command::Restart { run, agent } => live_command(&run, Request::Restart { agent }, false),
+        Command::Stall {
+            run,
+            agent,
+            duration,
+        } => {
+            live::parse_span(&duration)?;
+            live_command(&run, Request::Stall { agent, duration }, false)
+        }
+        Command::Delay {
+            run,
+            from,
+            to,
+            delay,
+            for_,
+        } => {
+            live::parse_span(&delay)?;
+            let to = link_to(&to)?;
+            live_command(
+                &run,
+                Request::Delay {
+                    from,
+                    to,
+                    delay,
+                    for_,
+                },
+                false,
+            )
+        }
+        Command::Drop {
+            run,
+            from,
+            to,
+            probability,
+            seed,
+            for_,
+        } => {
+            let to = link_to(&to)?;
+            let req = Request::Drop {
+                from,
+                to,
+                probability,
+                seed,
+                for_,
+            };
+            live_command(&run, req, false)
+        }
+        Command::Partition {
+            run,
+            from,
+            to,
+            for_,
+        } => {
+            let to = link_to(&to)?;
+            live_command(&run, Request::Partition { from, to, for_ }, false)
+        }
+        Command::Status { run, json } => live_command(&run, Request::Status, json),
         Command::Bench {
             agents,
             ticks,
@@ -130,7 +276,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 s.obstacles.len(),
                 s.ticks(),
                 s.dt,
-                s.graph.leader_edges.iter().map(|i| i + 1).collect::<Vec<_>>()
+                s.graph
+                    .leader_edges
+                    .iter()
+                    .map(|i| i + 1)
+                    .collect::<Vec<_>>()
             );
             Ok(ExitCode::SUCCESS)
         }
@@ -179,7 +329,13 @@ fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
     bar
 }
 
-fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool, quiet: bool) -> Result<ExitCode> {
+fn up(
+    s: &Scenario,
+    dir: &std::path::Path,
+    in_process: bool,
+    with_figures: bool,
+    quiet: bool,
+) -> Result<ExitCode> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
@@ -187,11 +343,18 @@ fn up(s: &Scenario, dir: &std::path::Path, in_process: bool, with_figures: bool,
     let bar = progress_bar(s.ticks(), quiet);
     let (metrics, info) = if in_process {
         let o = inprocess::run(s, dir, |done, _| bar.set_position(done), &stop)?;
-        let ending = if o.completed { Ending::Completed } else { Ending::Interrupted };
+        let ending = if o.completed {
+            Ending::Completed
+        } else {
+            Ending::Interrupted
+        };
         let mut extra = serde_json::Map::new();
         extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
         extra.insert("events".into(), serde_json::to_value(&o.events)?);
-        extra.insert("rejected_commands".into(), serde_json::json!(o.rejected_commands));
+        extra.insert(
+            "rejected_commands".into(),
+            serde_json::json!(o.rejected_commands),
+        );
         let info = RunInfo {
             scenario: s,
             mode: "in-process",

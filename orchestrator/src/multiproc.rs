@@ -10,10 +10,16 @@
 //! 3. spawns the plant, then the agents (launch configuration on stdin);
 //!    the plant starts tick 0 once every agent reports its ports connected;
 //! 4. supervises: progress from the plant, Ctrl-C/SIGTERM (or the caller's
-//!    stop flag) and failed children stop the run — the plant is asked to
+//!    stop flag) and a failed plant stop the run — the plant is asked to
 //!    stop (it finishes `trajectory.csv` and reports partial metrics), then
 //!    the agents stop on the plant's stop message; stragglers get SIGTERM,
-//!    then SIGKILL;
+//!    then SIGKILL. Once the plant has started tick 0, the death of an agent
+//!    (a scripted kill, `kill -9` by a user, `orchestrator kill`, a crash) is
+//!    a fault, not a failure: the child is reaped, the plant flies its UAV
+//!    with the failsafe, and the run goes on (exit status 0 at the end). The
+//!    plant asks for restarts ([`PlantEvent::Respawn`]); a fresh agent
+//!    process is spawned for them. Live commands are served on
+//!    `<run>/control.sock` ([`crate::live`]);
 //! 5. reaps every child, removes the run's shared memory and iceoryx2 root,
 //!    writes `connections.json` (who opened which service) and returns what
 //!    `summary.json` needs.
@@ -30,11 +36,16 @@ use crossbeam_channel::RecvTimeoutError;
 use ipc_types::child::pid_alive;
 use ipc_types::launch::sweep_stale_runs;
 use ipc_types::{
-    AgentConnections, AgentEvent, DeadAgent, LaunchConfig, LinkStaleness, Percentiles, PlantDone,
-    PlantEvent, Role, RunIds, ServiceWiring, MAX_FOLLOWERS, MAX_OBSTACLES, PROTOCOL_VERSION,
+    AgentConnections, AgentEvent, AgentExit, DeadAgent, InboxCounts, LaunchConfig, LinkAge,
+    LinkStaleness, Percentiles, PlantCommand, PlantDone, PlantEvent, PlantStatus, Role, RunIds,
+    RunNote, ServiceWiring, MAX_FOLLOWERS, MAX_OBSTACLES, PROTOCOL_VERSION,
 };
+use plant::faultlog::FaultReport;
 use plant::record::RunMetrics;
-use scenario::{Mode, Scenario};
+use scenario::{FaultKind, Mode, Scenario};
+use serde_json::Value;
+
+use crate::live::{self, ControlServer, Request};
 
 use children::{ChildProc, Exit, Line};
 
@@ -150,6 +161,20 @@ pub struct MultiOutcome {
     pub swept_stale_runs: Vec<String>,
     /// Files of this run still present after clean-up (should be empty).
     pub leftovers: Vec<PathBuf>,
+    /// One report per fault (scripted, then live), from the plant's fault log.
+    pub faults: Vec<FaultReport>,
+    /// The run's log: kills, restarts, losses, followers cut off (in tick order).
+    pub events: Vec<String>,
+    /// Commands the plant rejected (non-finite or outside U).
+    pub rejected_commands: u64,
+    /// Commands stamped with a tick other than the current one.
+    pub out_of_order_commands: u64,
+    /// Agent processes that ended during the run.
+    pub agent_exits: Vec<AgentExit>,
+    /// Agent processes started again (restarts): (follower 0-based, pid, plant tick).
+    pub restarts: Vec<(usize, u32, u64)>,
+    /// Per agent: what its inbox accepted and rejected (the last process of each agent).
+    pub inbox: Vec<InboxCounts>,
 }
 
 impl MultiOutcome {
@@ -188,6 +213,24 @@ impl MultiOutcome {
         m.insert("setup_ms".into(), json!(self.setup_ms));
         m.insert("loop_wall_s".into(), json!(self.loop_wall_s));
         m.insert("leftovers".into(), v(to_value(&self.leftovers)));
+        m.insert("faults".into(), v(to_value(&self.faults)));
+        m.insert("events".into(), v(to_value(&self.events)));
+        m.insert("rejected_commands".into(), json!(self.rejected_commands));
+        m.insert(
+            "out_of_order_commands".into(),
+            json!(self.out_of_order_commands),
+        );
+        m.insert("agent_exits".into(), v(to_value(&self.agent_exits)));
+        m.insert(
+            "restarts".into(),
+            Value::Array(
+                self.restarts
+                    .iter()
+                    .map(|(a, pid, tick)| json!({ "agent": a + 1, "pid": pid, "tick": tick }))
+                    .collect(),
+            ),
+        );
+        m.insert("inbox".into(), v(to_value(&self.inbox)));
         m.insert(
             "iceoryx2".into(),
             json!({
@@ -264,7 +307,16 @@ fn cpu_for(slot: usize, n_cpus: usize) -> Option<usize> {
 }
 
 struct Collected {
-    done: Option<PlantDone<RunMetrics>>,
+    done: Option<PlantDone<RunMetrics, FaultReport>>,
+    /// The plant has started tick 0: agent deaths are faults from now on.
+    ready: bool,
+    respawn: Vec<(usize, u64)>,
+    notes: Vec<RunNote>,
+    plant_status: Option<PlantStatus>,
+    /// Per agent: (tick reported, link ages).
+    link_ages: Vec<Option<(u64, Vec<LinkAge>)>>,
+    inbox: Vec<InboxCounts>,
+    tick: u64,
     wiring: Vec<ServiceWiring>,
     setup_ms: f64,
     connections: Vec<Option<AgentConnections>>,
@@ -369,9 +421,12 @@ fn supervise(
             None
         },
         rt_priority: opts.rt_priority,
+        restart: false,
     };
     let (tx, rx) = crossbeam_channel::unbounded::<Line>();
     let mut procs: Vec<ChildProc> = Vec::with_capacity(n + 1);
+    // Which follower each slot of `procs` runs (None: the plant).
+    let mut slot_agent: Vec<Option<usize>> = vec![None];
     procs.push(ChildProc::spawn(
         "plant",
         plant_exe,
@@ -381,31 +436,50 @@ fn supervise(
         tx.clone(),
     )?);
     let plant_pid = procs[0].pid;
+    let pin_cpus = opts.pin_cpus;
+    let agent_cfg = |i: usize, restart: bool| LaunchConfig {
+        role: Role::Agent(i as u32),
+        plant_pid,
+        cpu: if pin_cpus {
+            cpu_for(i + 1, n_cpus)
+        } else {
+            None
+        },
+        restart,
+        ..base.clone()
+    };
     for i in 0..n {
-        let cfg = LaunchConfig {
-            role: Role::Agent(i as u32),
-            plant_pid,
-            cpu: if opts.pin_cpus {
-                cpu_for(i + 1, n_cpus)
-            } else {
-                None
-            },
-            ..base.clone()
-        };
         let name = ipc_types::agent_node_name(i);
-        match ChildProc::spawn(&name, agent_exe, &cfg, log_dir, i + 1, tx.clone()) {
-            Ok(p) => procs.push(p),
-            Err(e) => {
-                // `procs` drop kills and reaps what was started.
-                return Err(e);
-            }
-        }
+        // On error, `procs` drop kills and reaps what was started.
+        let p = ChildProc::spawn(
+            &name,
+            agent_exe,
+            &agent_cfg(i, false),
+            log_dir,
+            i + 1,
+            tx.clone(),
+        )?;
+        procs.push(p);
+        slot_agent.push(Some(i));
     }
-    drop(tx);
     let agent_pids: Vec<u32> = procs[1..].iter().map(|p| p.pid).collect();
+    let control = match ControlServer::start(&opts.out_dir) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            eprintln!("warning: no live control for this run: {e:#}");
+            None
+        }
+    };
 
     let mut col = Collected {
         done: None,
+        ready: false,
+        respawn: Vec::new(),
+        notes: Vec::new(),
+        plant_status: None,
+        link_ages: vec![None; n],
+        inbox: vec![InboxCounts::default(); n],
+        tick: 0,
         wiring: Vec::new(),
         setup_ms: 0.0,
         connections: vec![None; n],
@@ -419,17 +493,58 @@ fn supervise(
     let mut plant_exited_at: Option<Instant> = None;
     let mut termed = false;
     let mut killed = false;
+    let mut agent_exits: Vec<AgentExit> = Vec::new();
+    let mut restarts: Vec<(usize, u32, u64)> = Vec::new();
     let external = opts.stop.clone();
 
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(Line::Text(slot, line)) => handle_line(slot, &line, &mut col, opts, n),
+            Ok(Line::Text(slot, line)) => handle_line(slot_agent[slot], &line, &mut col, opts, n),
             Ok(Line::Eof) => {}
             Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => {}
         }
         while let Ok(l) = rx.try_recv() {
             if let Line::Text(slot, line) = l {
-                handle_line(slot, &line, &mut col, opts, n);
+                handle_line(slot_agent[slot], &line, &mut col, opts, n);
+            }
+        }
+
+        // Restarts the plant asked for: a fresh agent process each.
+        for (i, tick) in std::mem::take(&mut col.respawn) {
+            if stop.is_some() || i >= n {
+                continue;
+            }
+            let slot = procs.len();
+            let name = format!("{}-r{}", ipc_types::agent_node_name(i), restarts.len() + 1);
+            match ChildProc::spawn(
+                &name,
+                agent_exe,
+                &agent_cfg(i, true),
+                log_dir,
+                slot,
+                tx.clone(),
+            ) {
+                Ok(p) => {
+                    restarts.push((i, p.pid, tick));
+                    procs.push(p);
+                    slot_agent.push(Some(i));
+                }
+                Err(e) => col
+                    .errors
+                    .push(format!("restart of follower {}: {e:#}", i + 1)),
+            }
+        }
+
+        // Live commands from other terminals.
+        if let Some(c) = &control {
+            while let Some(p) = c.try_recv() {
+                let reply = match p.request {
+                    Ok(req) => {
+                        live_request(req, scenario, opts.mode, &mut procs, &slot_agent, &col)
+                    }
+                    Err(e) => live::error_reply(&format!("bad request: {e}")),
+                };
+                let _ = p.reply.send(reply);
             }
         }
 
@@ -441,17 +556,33 @@ fn supervise(
                 procs[slot].join_reader();
                 while let Ok(l) = rx.try_recv() {
                     if let Line::Text(s, line) = l {
-                        handle_line(s, &line, &mut col, opts, n);
+                        handle_line(slot_agent[s], &line, &mut col, opts, n);
                     }
                 }
                 let r = procs[slot].reaped.map(|r| r.exit);
                 let p = &procs[slot];
+                let agent = slot_agent[slot];
+                // After tick 0 an agent's death is a fault (the plant copes);
+                // before it, the run cannot start.
+                if let (Some(i), true) = (agent, col.ready) {
+                    // Agents exit 0 only when the plant told them to stop.
+                    if r != Some(Exit::Code(0)) {
+                        agent_exits.push(AgentExit {
+                            agent: i,
+                            pid: p.pid,
+                            exit: r.map(|e| e.to_string()).unwrap_or_default(),
+                            near_tick: col.tick,
+                        });
+                    }
+                }
                 let ok = match (slot, r) {
                     (0, Some(Exit::Code(0))) => col.done.is_some() || stop.is_some(),
+                    (0, _) => false,
+                    _ if col.ready => true,
                     (_, Some(Exit::Code(0))) => true,
                     // An agent that exits because the plant is gone is a
                     // consequence, not a cause.
-                    (_, Some(Exit::Code(3))) if slot > 0 => procs[0].reaped.is_some(),
+                    (_, Some(Exit::Code(3))) => procs[0].reaped.is_some(),
                     _ => false,
                 };
                 if slot == 0 {
@@ -476,7 +607,7 @@ fn supervise(
         }
 
         let all_reaped = procs.iter().all(|p| p.reaped.is_some());
-        if all_reaped {
+        if all_reaped && col.respawn.is_empty() {
             break;
         }
 
@@ -499,6 +630,7 @@ fn supervise(
         if term_due && !termed {
             termed = true;
             for p in &procs {
+                p.signal(libc::SIGCONT);
                 p.signal(libc::SIGTERM);
             }
         }
@@ -511,12 +643,13 @@ fn supervise(
             }
         }
     }
+    drop(control);
     for p in &mut procs {
         p.join_reader();
     }
     while let Ok(l) = rx.try_recv() {
         if let Line::Text(slot, line) = l {
-            handle_line(slot, &line, &mut col, opts, n);
+            handle_line(slot_agent[slot], &line, &mut col, opts, n);
         }
     }
     let wall_s = started.elapsed().as_secs_f64();
@@ -544,7 +677,7 @@ fn supervise(
         })
         .collect();
 
-    let done = col.done;
+    let mut done = col.done;
     let stop = match stop {
         Some(s) => s,
         None => match &done {
@@ -563,6 +696,14 @@ fn supervise(
     };
     let mut link_staleness: Vec<LinkStaleness> = col.links.into_iter().flatten().collect();
     link_staleness.sort_by_key(|l| (l.to, l.from));
+    // The run's log in the reference's order: by tick, the plant's lines
+    // first, then each follower's.
+    let mut notes = col.notes;
+    if let Some(d) = done.as_mut() {
+        notes.append(&mut d.notes);
+    }
+    notes.sort_by_key(|x| (x.tick, x.order));
+    let events: Vec<String> = notes.into_iter().map(|x| x.text).collect();
     let d = done.as_ref();
     Ok(MultiOutcome {
         metrics: done.as_ref().map(|d| d.metrics.clone()),
@@ -588,52 +729,341 @@ fn supervise(
         run: run_ids.clone(),
         swept_stale_runs: Vec::new(),
         leftovers: Vec::new(),
+        faults: d.map(|d| d.faults.clone()).unwrap_or_default(),
+        events,
+        rejected_commands: d.map(|d| d.rejected_commands).unwrap_or(0),
+        out_of_order_commands: d.map(|d| d.out_of_order_commands).unwrap_or(0),
+        agent_exits,
+        restarts,
+        inbox: col.inbox,
     })
 }
 
-fn handle_line(slot: usize, line: &str, col: &mut Collected, opts: &mut MultiOptions, n: usize) {
-    if slot == 0 {
-        match ipc_types::from_line::<PlantEvent<RunMetrics>>(line) {
+/// The newest live process of follower `i` (slot index), if any.
+fn current_proc(procs: &[ChildProc], slot_agent: &[Option<usize>], i: usize) -> Option<usize> {
+    (0..procs.len())
+        .rev()
+        .find(|&s| slot_agent[s] == Some(i) && procs[s].reaped.is_none())
+}
+
+/// One live request (followers 1-based), answered from the supervisor.
+fn live_request(
+    req: Request,
+    sc: &Scenario,
+    mode: Mode,
+    procs: &mut [ChildProc],
+    slot_agent: &[Option<usize>],
+    col: &Collected,
+) -> Value {
+    let n = sc.n_followers();
+    if !col.ready && req != Request::Status {
+        return live::error_reply("the run has not started its first tick yet");
+    }
+    if col.done.is_some() || procs[0].reaped.is_some() {
+        return live::error_reply("the run is ending");
+    }
+    let agent_ix = |a: usize| -> Result<usize, Value> {
+        if a >= 1 && a <= n {
+            Ok(a - 1)
+        } else {
+            Err(live::error_reply(&format!(
+                "no follower {a}: followers are 1..={n}"
+            )))
+        }
+    };
+    let ticks = |s: &str| -> Result<u64, Value> {
+        live::parse_span(s)
+            .map(|sp| live::span_ticks(sp, sc.dt))
+            .map_err(|e| live::error_reply(&format!("{e:#}")))
+    };
+    let links_of = |from: usize, to: Option<usize>| -> Result<Vec<(usize, usize)>, Value> {
+        let f = agent_ix(from)?;
+        let nb = sc.graph.neighbours(f);
+        match to {
+            None if nb.is_empty() => {
+                Err(live::error_reply(&format!("follower {from} has no links")))
+            }
+            None => Ok(nb.into_iter().map(|j| (f, j)).collect()),
+            Some(t) => {
+                let t = agent_ix(t)?;
+                if nb.contains(&t) {
+                    Ok(vec![(f, t)])
+                } else {
+                    Err(live::error_reply(&format!(
+                        "{from} → {} is not a link of the graph",
+                        t + 1
+                    )))
+                }
+            }
+        }
+    };
+    let send_plant = |procs: &mut [ChildProc], cmd: PlantCommand, what: String| -> Value {
+        let line = ipc_types::events::to_line(&cmd);
+        if procs[0].send_line(&line) {
+            live::ok_reply(&what)
+        } else {
+            live::error_reply("the plant does not take commands (it is ending)")
+        }
+    };
+    let run = || -> Result<Value, Value> {
+        Ok(match req {
+            Request::Status => status_reply(sc, mode, procs, slot_agent, col),
+            Request::Kill { agent } => {
+                let i = agent_ix(agent)?;
+                let Some(slot) = current_proc(procs, slot_agent, i) else {
+                    return Err(live::error_reply(&format!(
+                        "follower {agent} has no running process"
+                    )));
+                };
+                let pid = procs[slot].pid;
+                procs[slot].signal(libc::SIGKILL);
+                let mut v = live::ok_reply(&format!("follower {agent}: SIGKILL sent to pid {pid}"));
+                v["pid"] = serde_json::json!(pid);
+                v
+            }
+            Request::Restart { agent } => {
+                let i = agent_ix(agent)?;
+                if let Some(slot) = current_proc(procs, slot_agent, i) {
+                    return Err(live::error_reply(&format!(
+                        "follower {agent} is running (pid {}); kill it first",
+                        procs[slot].pid
+                    )));
+                }
+                send_plant(
+                    procs,
+                    PlantCommand::Restart { agent: i },
+                    format!("restart of follower {agent} requested"),
+                )
+            }
+            Request::Stall { agent, duration } => {
+                let i = agent_ix(agent)?;
+                let d = ticks(&duration)?;
+                if d == 0 {
+                    return Err(live::error_reply("a stall needs a duration > 0"));
+                }
+                send_plant(
+                    procs,
+                    PlantCommand::Fault {
+                        kind: FaultKind::Stall { agent: i },
+                        duration_ticks: Some(d),
+                    },
+                    format!("stall of follower {agent} for {d} ticks from the plant's next tick"),
+                )
+            }
+            Request::Delay {
+                from,
+                to,
+                delay,
+                for_,
+            } => {
+                let links = links_of(from, to)?;
+                let dl = ticks(&delay)?;
+                let dur = for_.as_deref().map(ticks).transpose()?;
+                let what = format!(
+                    "delay of {dl} ticks on {} from the plant's next tick{}",
+                    describe(&links),
+                    dur.map(|d| format!(" for {d} ticks")).unwrap_or_default()
+                );
+                send_plant(
+                    procs,
+                    PlantCommand::Fault {
+                        kind: FaultKind::Delay {
+                            links,
+                            ticks: dl.min(u64::from(u32::MAX)) as u32,
+                        },
+                        duration_ticks: dur,
+                    },
+                    what,
+                )
+            }
+            Request::Drop {
+                from,
+                to,
+                probability,
+                seed,
+                for_,
+            } => {
+                if !(0.0..=1.0).contains(&probability) {
+                    return Err(live::error_reply("probability must be in [0, 1]"));
+                }
+                let links = links_of(from, to)?;
+                let dur = for_.as_deref().map(ticks).transpose()?;
+                let what = format!("drop p = {probability} on {}", describe(&links));
+                send_plant(
+                    procs,
+                    PlantCommand::Fault {
+                        kind: FaultKind::Drop {
+                            links,
+                            probability,
+                            seed,
+                        },
+                        duration_ticks: dur,
+                    },
+                    what,
+                )
+            }
+            Request::Partition { from, to, for_ } => {
+                let links = links_of(from, to)?;
+                let dur = for_.as_deref().map(ticks).transpose()?;
+                let what = format!("partition of {}", describe(&links));
+                send_plant(
+                    procs,
+                    PlantCommand::Fault {
+                        kind: FaultKind::Partition { links },
+                        duration_ticks: dur,
+                    },
+                    what,
+                )
+            }
+        })
+    };
+    run().unwrap_or_else(|e| e)
+}
+
+fn describe(links: &[(usize, usize)]) -> String {
+    links
+        .iter()
+        .map(|(a, b)| format!("{}→{}", a + 1, b + 1))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// `orchestrator status RUN`: the plant's latest state, each agent's process,
+/// each link's staleness as its receiver last reported it.
+fn status_reply(
+    sc: &Scenario,
+    mode: Mode,
+    procs: &[ChildProc],
+    slot_agent: &[Option<usize>],
+    col: &Collected,
+) -> Value {
+    use serde_json::json;
+    let ps = col.plant_status.as_ref();
+    let agents: Vec<Value> = (0..sc.n_followers())
+        .map(|i| {
+            let slot = current_proc(procs, slot_agent, i)
+                .or_else(|| (0..procs.len()).rev().find(|&s| slot_agent[s] == Some(i)));
+            let (pid, process) = match slot {
+                Some(s) => (
+                    procs[s].pid,
+                    match procs[s].reaped {
+                        None if ipc_types::child::proc_state(procs[s].pid) == Some('T') => {
+                            "stopped".to_string()
+                        }
+                        None => "alive".to_string(),
+                        Some(r) => format!("gone ({})", r.exit),
+                    },
+                ),
+                None => (0, "none".into()),
+            };
+            let live = ps.and_then(|p| p.agents.get(i));
+            json!({
+                "agent": i + 1,
+                "pid": pid,
+                "process": process,
+                "state": live.map(|l| l.state.clone()).unwrap_or_else(|| "starting".into()),
+                "command_age_ticks": live.and_then(|l| l.command_age_ticks),
+                "missed": live.map(|l| l.missed).unwrap_or(0),
+            })
+        })
+        .collect();
+    let mut links: Vec<Value> = Vec::new();
+    for (to, entry) in col.link_ages.iter().enumerate() {
+        if let Some((tick, ages)) = entry {
+            for a in ages {
+                links.push(json!({
+                    "from": a.from + 1,
+                    "to": to + 1,
+                    "age_ticks": a.age_ticks,
+                    "silent": a.silent,
+                    "reported_tick": tick,
+                }));
+            }
+        } else {
+            for j in sc.graph.neighbours(to) {
+                links.push(json!({
+                    "from": j + 1, "to": to + 1, "age_ticks": null,
+                    "silent": null, "reported_tick": null,
+                }));
+            }
+        }
+    }
+    json!({
+        "ok": true,
+        "scenario": sc.name,
+        "mode": match mode { Mode::Lockstep => "lockstep", Mode::Realtime => "realtime" },
+        "tick": ps.map(|p| p.tick).unwrap_or(col.tick),
+        "t": ps.map(|p| p.t).unwrap_or(col.tick as f64 * sc.dt),
+        "total": sc.ticks(),
+        "plant_pid": procs[0].pid,
+        "agents": agents,
+        "links": links,
+        "missed_ticks": ps.map(|p| p.missed_ticks).unwrap_or(0),
+        "rejected_commands": ps.map(|p| p.rejected_commands).unwrap_or(0),
+    })
+}
+
+fn handle_line(
+    agent: Option<usize>,
+    line: &str,
+    col: &mut Collected,
+    opts: &mut MultiOptions,
+    n: usize,
+) {
+    let Some(i) = agent else {
+        match ipc_types::from_line::<PlantEvent<RunMetrics, FaultReport>>(line) {
             Ok(PlantEvent::Ready { wiring, setup_ms }) => {
                 col.wiring = wiring;
                 col.setup_ms = setup_ms;
+                col.ready = true;
             }
             Ok(PlantEvent::Progress { tick, total }) => {
+                col.tick = col.tick.max(tick);
                 if let Some(p) = opts.progress.as_mut() {
                     p(tick, total);
                 }
             }
             Ok(PlantEvent::AgentDead(_)) => {}
+            Ok(PlantEvent::Respawn { agent, tick }) => col.respawn.push((agent, tick)),
+            Ok(PlantEvent::Status(st)) => {
+                col.tick = col.tick.max(st.tick);
+                col.plant_status = Some(st);
+            }
             Ok(PlantEvent::Done(d)) => col.done = Some(*d),
             Ok(PlantEvent::Error { message }) => col.errors.push(format!("plant: {message}")),
             Err(e) => col
                 .errors
                 .push(format!("plant: unreadable report ({e}): {}", line.trim())),
         }
-    } else {
-        let i = slot - 1;
-        match ipc_types::from_line::<AgentEvent>(line) {
-            Ok(AgentEvent::Connected(c)) if i < n => col.connections[i] = Some(c),
-            Ok(AgentEvent::Done {
-                agent,
-                links,
-                step_us,
-                world_delay_us,
-                ..
-            }) if agent < n => {
-                col.links[agent] = links;
-                col.step_us[agent] = step_us;
-                col.world_delay_us[agent] = world_delay_us;
-            }
-            Ok(AgentEvent::Error { agent, message }) => {
-                col.errors.push(format!("agent-{agent}: {message}"))
-            }
-            Ok(_) => {}
-            Err(e) => col.errors.push(format!(
-                "agent-{i}: unreadable report ({e}): {}",
-                line.trim()
-            )),
+        return;
+    };
+    match ipc_types::from_line::<AgentEvent>(line) {
+        Ok(AgentEvent::Connected(c)) if i < n => col.connections[i] = Some(c),
+        Ok(AgentEvent::Done {
+            agent,
+            links,
+            step_us,
+            world_delay_us,
+            inbox,
+            ..
+        }) if agent < n => {
+            col.links[agent] = links;
+            col.step_us[agent] = step_us;
+            col.world_delay_us[agent] = world_delay_us;
+            col.inbox[agent] = inbox;
         }
+        Ok(AgentEvent::Note { note, .. }) => col.notes.push(note),
+        Ok(AgentEvent::Status { agent, tick, links }) if agent < n => {
+            col.link_ages[agent] = Some((tick, links));
+        }
+        Ok(AgentEvent::Error { agent, message }) => {
+            col.errors.push(format!("agent-{agent}: {message}"))
+        }
+        Ok(_) => {}
+        Err(e) => col.errors.push(format!(
+            "agent-{i}: unreadable report ({e}): {}",
+            line.trim()
+        )),
     }
 }
 

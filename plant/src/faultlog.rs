@@ -220,6 +220,28 @@ impl FaultLog {
         }
     }
 
+    /// Number of faults tracked (scripted, then live in the order added).
+    pub fn len(&self) -> usize {
+        self.tracks.len()
+    }
+
+    /// True when no fault is tracked.
+    pub fn is_empty(&self) -> bool {
+        self.tracks.is_empty()
+    }
+
+    /// The report of fault `idx` so far (same order as [`FaultLog::finish`]).
+    pub fn report(&self, idx: usize) -> Option<&FaultReport> {
+        self.tracks.get(idx).map(|t| &t.report)
+    }
+
+    /// Set the wall-clock detection latency of fault `idx` (first value wins).
+    pub fn set_detection_ms_of(&mut self, idx: usize, ms: f64) {
+        if let Some(t) = self.tracks.get_mut(idx) {
+            t.report.detection_ms.get_or_insert(ms);
+        }
+    }
+
     /// The reports, in scenario order then live faults.
     pub fn finish(self) -> Vec<FaultReport> {
         self.tracks.into_iter().map(|t| t.report).collect()

@@ -13,10 +13,44 @@
 //!   newest command each agent has sent (zero-order hold) and counts the
 //!   commands that were late as missed deadlines.
 //!
-//! An agent that stops answering (its process is gone; lockstep: no command
-//! for max(agent_timeout_ticks ms, 1 s); realtime: none for
-//! agent_timeout_ticks ticks) is declared dead and gets zero input from then
-//! on: the plant never blocks forever on a dead agent.
+//! Every UAV whose agent has no valid command of this tick is flown by the
+//! failsafe of `plant::failsafe` (hold the last valid command for
+//! `runtime.agent_timeout_ticks`, then brake to hover), exactly as in the
+//! in-process reference. The plant never blocks forever on an agent:
+//! - an agent whose process is gone (a scripted kill, `kill -9` by a user,
+//!   `orchestrator kill`, a crash) is declared dead (trajectory status
+//!   `dead`) within ~10 ms of wall time; lockstep also gives up on an agent
+//!   that sends nothing for max(agent_timeout_ticks ms, 1 s): it is fenced
+//!   (SIGKILL, so it cannot come back with stale state) and declared dead;
+//!   realtime treats a silent live agent with the failsafe only;
+//! - every death that was not scripted is a live `kill` fault in the fault
+//!   report, with its detection latency (wall clock from the agent's last
+//!   command to the declaration).
+//!
+//! Scripted faults (the scenario's `[[faults]]`) and live ones (lines on
+//! stdin, [`ipc_types::PlantCommand`], sent by the orchestrator for
+//! `orchestrator stall|delay|... RUN`) act at the start of a tick k, before
+//! world k is published, so a lockstep run is reproducible and equal to the
+//! in-process reference:
+//! - `kill`: SIGKILL of the agent's pid; the plant waits (bounded) until the
+//!   process is gone, then treats it as dead from tick k. At the end of a
+//!   kill with a duration (restart) it removes the dead node's iceoryx2
+//!   resources (`Node::list` → `NodeState::Dead` → `remove_stale_resources`),
+//!   asks the orchestrator for a fresh process ([`ipc_types::PlantEvent::Respawn`])
+//!   and (lockstep) waits for its readiness before publishing world k;
+//! - `stall`: SIGSTOP (lockstep waits until the process is stopped), no
+//!   waiting for it during the stall; at the end, SIGCONT right after world
+//!   k is published, so the resumed agent's newest world is k;
+//! - `corrupt`: the agent corrupts its own output; with `out_of_order` the
+//!   plant takes whatever single message the agent sends for the tick (its
+//!   stamp is wrong on purpose), records its diagnostics and applies the
+//!   failsafe; invalid commands (non-finite, outside U) are rejected by the
+//!   failsafe and counted;
+//! - link faults: scripted ones act in the agents' inboxes; live ones are
+//!   published on `<run>/faults` before world k.
+//!
+//! `plant::faultlog::FaultLog` observes every tick; its reports travel back
+//! in [`ipc_types::PlantDone`] (`summary.json` → `faults`).
 //!
 //! Reports to the orchestrator are JSON lines on stdout
 //! ([`ipc_types::PlantEvent`]); diagnostics go to stderr.
@@ -30,23 +64,25 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use hdrhistogram::Histogram;
-use iceoryx2::node::NodeView;
+use iceoryx2::node::{NodeState as IoxNodeState, NodeView};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ipc_types::child::{self, EventWriter, Liveness, StopCause};
 use ipc_types::wait::{self, Backoff, WaitPolicy};
 use ipc_types::{
-    command_flags, control, services, status, CommandMsg, ControlMsg, DeadAgent, LaunchConfig,
-    LeaderMsg, Percentiles, PlantDone, PlantEvent, QpCode, Role, ServiceNames, ServiceWiring,
-    StatusMsg, WorldMsg, MAX_FOLLOWERS, MAX_OBSTACLES, PLANT_NODE,
+    command_flags, control, link_kind, services, status, AgentLive, CommandMsg, ControlMsg,
+    DeadAgent, LaunchConfig, LeaderMsg, LinkFaultMsg, Percentiles, PlantCommand, PlantDone,
+    PlantEvent, PlantStatus, QpCode, Role, RunNote, ServiceNames, ServiceWiring, StatusMsg,
+    WorldMsg, MAX_FOLLOWERS, MAX_OBSTACLES, PLANT_NODE,
 };
 use plant::failsafe::{Failsafe, Status as FailsafeStatus};
+use plant::faultlog::{FaultLog, FaultReport};
 use plant::record::{AgentReport, FollowerStatus, QpOutcome, Recorder, RunMetrics};
 use plant::{Plant, World, V3};
-use scenario::Mode;
+use scenario::{Corruption, FaultKind, Mode};
 
-type Event = PlantEvent<RunMetrics>;
+type Event = PlantEvent<RunMetrics, FaultReport>;
 
 fn main() -> ExitCode {
     let (cfg, mut events) = match child::start() {
@@ -75,6 +111,7 @@ struct Ports {
     world: Publisher<ipc::Service, WorldMsg, ()>,
     leader: Publisher<ipc::Service, LeaderMsg, ()>,
     control: Publisher<ipc::Service, ControlMsg, ()>,
+    faults: Publisher<ipc::Service, LinkFaultMsg, ()>,
     status: Subscriber<ipc::Service, StatusMsg, ()>,
     commands: Vec<Subscriber<ipc::Service, CommandMsg, ()>>,
     wake: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
@@ -94,6 +131,7 @@ fn open_ports(
     let world_svc = services::world(node, names)?;
     let leader_svc = services::leader(node, names)?;
     let control_svc = services::control(node, names)?;
+    let faults_svc = services::faults(node, names)?;
     let status_svc = services::status(node, names)?;
     let mut command_svcs = Vec::with_capacity(n);
     let mut commands = Vec::with_capacity(n);
@@ -133,6 +171,11 @@ fn open_ports(
             .name(&port)
             .create()
             .map_err(|e| port_err(&names.control(), e))?,
+        faults: faults_svc
+            .publisher_builder()
+            .name(&port)
+            .create()
+            .map_err(|e| port_err(&names.faults(), e))?,
         status: status_svc
             .subscriber_builder()
             .name(&port)
@@ -249,14 +292,22 @@ impl Applied {
         }
     }
 
-    /// Decide tick `k`: a live agent's command counts only if it is of tick `k`.
-    fn decide(&mut self, k: u64, world: &World, agents: &[AgentState]) {
-        for (i, a) in agents.iter().enumerate() {
-            let fresh = match (a.dead, a.latest) {
+    /// Decide tick `k`: a live agent's command counts only if it is of tick
+    /// `k`. An agent under a scripted `out_of_order` corruption (lockstep)
+    /// sent one message for this tick with a wrong stamp: its diagnostics
+    /// are recorded, its command is not used (as in the reference).
+    fn decide(&mut self, k: u64, world: &World, agents: &mut [AgentState]) {
+        for (i, a) in agents.iter_mut().enumerate() {
+            let fresh = match (a.dead || a.stalled || a.ooo, a.latest) {
                 (false, Some(c)) if c.tick == k => Some(c),
                 _ => None,
             };
-            self.reports[i] = fresh.as_ref().map(report_of);
+            let msg = if a.ooo { a.tick_msg.take() } else { fresh };
+            self.reports[i] = if a.dead || a.stalled {
+                None
+            } else {
+                msg.as_ref().map(report_of)
+            };
             let (u, fs) =
                 self.failsafe
                     .apply(i, k, fresh.map(|c| V3::from(c.u)), &world.followers[i].v);
@@ -363,11 +414,28 @@ struct TickTrack {
 /// Per-agent liveness as the plant sees it.
 struct AgentState {
     pid: u32,
+    /// Process gone (or given up on); the failsafe flies its UAV.
     dead: bool,
+    /// Under a stall (SIGSTOP): not waited for.
+    stalled: bool,
+    /// Lockstep under a scripted `out_of_order` corruption: wait for one
+    /// message per tick, whatever its stamp.
+    ooo: bool,
+    /// A restart is under way: (requested at, pid of the dead process).
+    restarting: Option<(Instant, u32)>,
     /// Newest command received (any tick).
     latest: Option<CommandMsg>,
-    /// When (wall) / at which tick the newest command arrived.
+    /// `ooo`: the message received for the current tick.
+    tick_msg: Option<CommandMsg>,
+    /// When (wall) the newest message arrived.
     last_seen: Instant,
+}
+
+impl AgentState {
+    /// The plant waits for (lockstep) / expects (realtime) a command of this agent.
+    fn expected(&self) -> bool {
+        !self.dead && !self.stalled
+    }
 }
 
 struct Stats {
@@ -377,6 +445,96 @@ struct Stats {
     overruns: u64,
     max_lateness: Duration,
     dead: Vec<DeadAgent>,
+    out_of_order: u64,
+}
+
+/// A fault in effect or to come: scripted (from the scenario) or live.
+struct Sched {
+    kind: FaultKind,
+    start: u64,
+    end: Option<u64>,
+    /// Index in the fault log.
+    track: usize,
+}
+
+/// The plant's fault machinery: the schedule, the per-fault reports and
+/// the run-log lines.
+struct Faults {
+    sched: Vec<Sched>,
+    log: FaultLog,
+    /// Per track: wall-clock onset (for `detection_ms`).
+    onset: Vec<Option<Instant>>,
+    notes: Vec<RunNote>,
+    /// Lockstep: agents to SIGCONT right after the next world is published.
+    resume_after_publish: Vec<usize>,
+}
+
+impl Faults {
+    fn new(sc: &scenario::Scenario) -> Self {
+        let log = FaultLog::new(sc);
+        let sched = sc
+            .faults
+            .iter()
+            .enumerate()
+            .map(|(track, f)| Sched {
+                kind: f.kind.clone(),
+                start: f.start_tick,
+                end: f.end_tick,
+                track,
+            })
+            .collect();
+        Self {
+            onset: vec![None; log.len()],
+            sched,
+            log,
+            notes: Vec::new(),
+            resume_after_publish: Vec::new(),
+        }
+    }
+
+    fn note(&mut self, k: u64, text: String) {
+        child::log("plant", &text);
+        self.notes.push(RunNote {
+            tick: k,
+            order: 0,
+            text,
+        });
+    }
+
+    /// A live fault from tick `k` (already validated).
+    fn add_live(&mut self, kind: FaultKind, k: u64, end: Option<u64>, onset: Instant) -> usize {
+        let track = self.log.len();
+        self.log.add(&kind, "live", k, end);
+        self.onset.push(Some(onset));
+        self.sched.push(Sched {
+            kind,
+            start: k,
+            end,
+            track,
+        });
+        track
+    }
+
+    fn set_detection(&mut self, track: usize, since: Instant) {
+        self.log
+            .set_detection_ms_of(track, since.elapsed().as_secs_f64() * 1e3);
+    }
+
+    /// After `FaultLog::observe` of tick `k`: wall-clock latency of the faults
+    /// first seen at this tick.
+    fn detections(&mut self, k: u64) {
+        for idx in 0..self.log.len() {
+            let seen_now = self
+                .log
+                .report(idx)
+                .is_some_and(|r| r.detected_tick == Some(k) && r.detection_ms.is_none());
+            if seen_now {
+                if let Some(Some(t)) = self.onset.get(idx).copied() {
+                    self.set_detection(idx, t);
+                }
+            }
+        }
+    }
 }
 
 fn percentiles_us(h: &Histogram<u64>) -> Percentiles {
@@ -393,6 +551,19 @@ fn percentiles_us(h: &Histogram<u64>) -> Percentiles {
         p999: us(h.value_at_quantile(0.999)),
         max: us(h.max()),
     }
+}
+
+/// Everything the tick loops share.
+struct Rt<'a> {
+    cfg: &'a LaunchConfig,
+    iox: &'a iceoryx2::config::Config,
+    ports: &'a Ports,
+    agents: Vec<AgentState>,
+    stats: Stats,
+    faults: Faults,
+    events: &'a mut EventWriter,
+    live: Liveness,
+    last_status: Instant,
 }
 
 fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
@@ -483,16 +654,20 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         backoff.idle_sleep();
     };
 
-    let mut agents: Vec<AgentState> = ready
+    let agents: Vec<AgentState> = ready
         .iter()
         .map(|r| AgentState {
             pid: r.map(|s| s.pid).unwrap_or(0),
             dead: false,
+            stalled: false,
+            ooo: false,
+            restarting: None,
             latest: None,
+            tick_msg: None,
             last_seen: Instant::now(),
         })
         .collect();
-    let mut stats = Stats {
+    let stats = Stats {
         latency_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3)
             .map_err(|e| anyhow::anyhow!("histogram: {e}"))?,
         missed_ticks: 0,
@@ -500,40 +675,36 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         overruns: 0,
         max_lateness: Duration::ZERO,
         dead: Vec::new(),
+        out_of_order: 0,
+    };
+    let mut rt = Rt {
+        cfg,
+        iox: &iox,
+        ports: &ports,
+        agents,
+        stats,
+        faults: Faults::new(sc),
+        events,
+        live,
+        last_status: Instant::now(),
     };
 
     let mut stop_cause = early_stop;
     let mut ticks_done = 0u64;
+    let mut rejected = 0u64;
     let loop_started = Instant::now();
     if stop_cause.is_none() {
-        events.send(&Event::Ready {
+        rt.events.send(&Event::Ready {
             wiring: wiring(&iox),
             setup_ms: setup_started.elapsed().as_secs_f64() * 1e3,
         });
         let r = match mode {
-            Mode::Lockstep => lockstep(
-                cfg,
-                &ports,
-                &mut plant,
-                &mut recorder,
-                &mut agents,
-                &mut stats,
-                &mut live,
-                events,
-            )?,
-            Mode::Realtime => realtime(
-                cfg,
-                &ports,
-                &mut plant,
-                &mut recorder,
-                &mut agents,
-                &mut stats,
-                &mut live,
-                events,
-            )?,
+            Mode::Lockstep => lockstep(&mut rt, &mut plant, &mut recorder)?,
+            Mode::Realtime => realtime(&mut rt, &mut plant, &mut recorder)?,
         };
         ticks_done = r.0;
         stop_cause = r.1;
+        rejected = r.2;
     }
     let loop_wall_s = loop_started.elapsed().as_secs_f64();
 
@@ -547,7 +718,19 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
     if let Some(w) = &ports.wake {
         let _ = w.notify();
     }
+    // A stalled agent must be able to see the stop.
+    for a in &rt.agents {
+        if a.stalled && !a.dead {
+            child::send_signal(a.pid, libc::SIGCONT);
+        }
+    }
     let metrics = recorder.finish()?;
+    let Rt {
+        stats,
+        faults,
+        events,
+        ..
+    } = rt;
     events.send(&Event::Progress {
         tick: ticks_done,
         total,
@@ -567,6 +750,10 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         max_lateness_us: stats.max_lateness.as_secs_f64() * 1e6,
         dead_agents: stats.dead,
         loop_wall_s,
+        faults: faults.log.finish(),
+        notes: faults.notes,
+        rejected_commands: rejected,
+        out_of_order_commands: stats.out_of_order,
     })));
     drop(ports);
     drop(node);
@@ -574,16 +761,29 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
 }
 
 /// Receive every pending command; updates `agents` and the open tick tracks.
-/// Returns the number of commands received.
+/// Returns the number of commands received. `ooo_wait`: lockstep, where an
+/// agent under an `out_of_order` corruption answers each tick with one
+/// wrongly stamped message.
 fn drain_commands(
     ports: &Ports,
     agents: &mut [AgentState],
     tracks: &mut VecDeque<TickTrack>,
     stats: &mut Stats,
+    ooo_wait: bool,
 ) -> Result<usize> {
     let mut got = 0;
     for (i, sub) in ports.commands.iter().enumerate() {
-        while let Some(s) = sub.receive().map_err(|e| port_err("command receive", e))? {
+        loop {
+            // A dead publisher being cleaned up can make a receive fail: the
+            // agent is then silent, never a reason to stop the plant.
+            let s = match sub.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    child::log("plant", &format!("command/{i} receive: {e:?}"));
+                    break;
+                }
+            };
             let c: CommandMsg = *s;
             drop(s);
             got += 1;
@@ -591,12 +791,28 @@ fn drain_commands(
                 continue;
             }
             let a = &mut agents[i];
-            if a.latest.is_some_and(|l| l.tick >= c.tick) {
+            if a.dead {
                 continue;
             }
-            a.latest = Some(c);
             a.last_seen = Instant::now();
-            if let Some(tr) = tracks.iter_mut().find(|t| t.tick == c.tick) {
+            let in_order = a.latest.is_none_or(|l| c.tick > l.tick);
+            let current = tracks.back().map(|t| t.tick);
+            let for_tick = if ooo_wait && a.ooo {
+                // The one answer to this tick, stamped wrong on purpose.
+                if Some(c.tick) != current {
+                    stats.out_of_order += 1;
+                }
+                a.tick_msg = Some(c);
+                current
+            } else if in_order {
+                a.latest = Some(c);
+                Some(c.tick)
+            } else {
+                stats.out_of_order += 1;
+                None
+            };
+            let Some(tick) = for_tick else { continue };
+            if let Some(tr) = tracks.iter_mut().find(|t| t.tick == tick) {
                 if !tr.got[i] {
                     tr.got[i] = true;
                     tr.remaining = tr.remaining.saturating_sub(1);
@@ -609,38 +825,6 @@ fn drain_commands(
         }
     }
     Ok(got)
-}
-
-fn declare_dead(
-    i: usize,
-    tick: u64,
-    reason: String,
-    agents: &mut [AgentState],
-    stats: &mut Stats,
-    events: &mut EventWriter,
-    tracks: &mut VecDeque<TickTrack>,
-) {
-    if agents[i].dead {
-        return;
-    }
-    agents[i].dead = true;
-    child::log(
-        "plant",
-        &format!("agent {i} declared dead at tick {tick}: {reason}"),
-    );
-    let d = DeadAgent {
-        agent: i,
-        tick,
-        reason,
-    };
-    events.send(&Event::AgentDead(d.clone()));
-    stats.dead.push(d);
-    for tr in tracks.iter_mut() {
-        if !tr.got[i] {
-            tr.got[i] = true;
-            tr.remaining = tr.remaining.saturating_sub(1);
-        }
-    }
 }
 
 fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> {
@@ -665,7 +849,7 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
 }
 
 fn new_track(tick: u64, published: Instant, agents: &[AgentState]) -> TickTrack {
-    let got: Vec<bool> = agents.iter().map(|a| a.dead).collect();
+    let got: Vec<bool> = agents.iter().map(|a| !a.expected()).collect();
     let remaining = got.iter().filter(|g| !**g).count();
     TickTrack {
         tick,
@@ -682,19 +866,434 @@ fn progress(k: u64, total: u64, events: &mut EventWriter) {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Wait (bounded) until `cond` holds; true if it did.
+fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let mut b = Backoff::new(WaitPolicy::SETUP);
+    loop {
+        if cond() {
+            return true;
+        }
+        if b.elapsed() > limit {
+            return false;
+        }
+        b.idle_sleep();
+    }
+}
+
+impl Rt<'_> {
+    fn lockstep(&self) -> bool {
+        self.cfg.mode == Mode::Lockstep
+    }
+
+    fn t_of(&self, k: u64) -> f64 {
+        k as f64 * self.cfg.scenario.dt
+    }
+
+    /// Declare agent `i` dead at tick `k` (no waiting, failsafe from now on).
+    /// `live`: not scripted — a live `kill` fault is added to the report with
+    /// its detection latency (from the agent's last command).
+    fn declare_dead(
+        &mut self,
+        i: usize,
+        k: u64,
+        reason: String,
+        live: bool,
+        tracks: &mut VecDeque<TickTrack>,
+    ) {
+        if self.agents[i].dead {
+            return;
+        }
+        let a = &mut self.agents[i];
+        a.dead = true;
+        a.stalled = false;
+        a.tick_msg = None;
+        let last_seen = a.last_seen;
+        let d = DeadAgent {
+            agent: i,
+            tick: k,
+            reason: reason.clone(),
+        };
+        self.events.send(&Event::AgentDead(d.clone()));
+        self.stats.dead.push(d);
+        if live {
+            let track = self
+                .faults
+                .add_live(FaultKind::Kill { agent: i }, k, None, last_seen);
+            self.faults.set_detection(track, last_seen);
+            let t = self.t_of(k);
+            self.faults
+                .note(k, format!("t={t:.3} follower {}: lost ({reason})", i + 1));
+        } else {
+            child::log(
+                "plant",
+                &format!("agent {i} declared dead at tick {k}: {reason}"),
+            );
+        }
+        for tr in tracks.iter_mut() {
+            if !tr.got[i] {
+                tr.got[i] = true;
+                tr.remaining = tr.remaining.saturating_sub(1);
+            }
+        }
+    }
+
+    /// Remove the iceoryx2 resources of dead nodes (a killed agent's ports)
+    /// so that a restarted agent can connect again.
+    fn cleanup_dead_nodes(&self) -> (usize, usize) {
+        let (mut ok, mut failed) = (0, 0);
+        let _ = Node::<ipc::Service>::list(self.iox, |st| {
+            if let IoxNodeState::Dead(d) = st {
+                match d.try_remove_stale_resources() {
+                    Ok(()) => ok += 1,
+                    Err(_) => failed += 1,
+                }
+            }
+            CallbackProgression::Continue
+        });
+        (ok, failed)
+    }
+
+    /// Ask for agent `i` to be started again at tick `k`.
+    fn begin_restart(&mut self, i: usize, k: u64) {
+        let a = &self.agents[i];
+        if !a.dead || a.restarting.is_some() {
+            return;
+        }
+        let old = a.pid;
+        // The old process must be gone for its node to count as dead.
+        wait_for(Duration::from_secs(2), || !child::pid_alive(old));
+        let (ok, failed) = self.cleanup_dead_nodes();
+        child::log(
+            "plant",
+            &format!(
+                "restart of agent {i} at tick {k}: removed {ok} dead node(s) ({failed} failed)"
+            ),
+        );
+        self.agents[i].restarting = Some((Instant::now(), old));
+        self.events.send(&Event::Respawn { agent: i, tick: k });
+    }
+
+    /// Readiness of restarting agents (READY with a new pid, command
+    /// publisher connected); the ones ready join at tick `k`.
+    fn poll_restarts(&mut self, k: u64) -> Result<()> {
+        if self.agents.iter().all(|a| a.restarting.is_none()) {
+            return Ok(());
+        }
+        let n = self.agents.len();
+        while let Some(s) = self
+            .ports
+            .status
+            .receive()
+            .map_err(|e| port_err("status receive", e))?
+        {
+            let i = s.agent as usize;
+            if s.kind != status::READY || i >= n {
+                continue;
+            }
+            let Some((_, old)) = self.agents[i].restarting else {
+                continue;
+            };
+            if s.pid == old || s.pid == 0 {
+                continue;
+            }
+            if self.ports.command_svcs[i]
+                .dynamic_config()
+                .number_of_publishers()
+                == 0
+            {
+                continue;
+            }
+            let _ = self.ports.commands[i].has_samples();
+            let a = &mut self.agents[i];
+            a.pid = s.pid;
+            a.dead = false;
+            a.stalled = false;
+            a.restarting = None;
+            a.latest = None;
+            a.tick_msg = None;
+            a.last_seen = Instant::now();
+            let t = self.t_of(k);
+            self.faults
+                .note(k, format!("t={t:.3} follower {}: restarted", i + 1));
+        }
+        Ok(())
+    }
+
+    /// Lockstep: wait until every restarting agent is ready (bounded; one
+    /// that does not come up stays dead).
+    fn wait_restarts(&mut self, k: u64) -> Result<Option<StopCause>> {
+        let limit = Duration::from_secs(30);
+        let mut b = Backoff::new(WaitPolicy::SETUP);
+        loop {
+            self.poll_restarts(k)?;
+            let pending: Vec<usize> = (0..self.agents.len())
+                .filter(|&i| self.agents[i].restarting.is_some())
+                .collect();
+            if pending.is_empty() {
+                return Ok(None);
+            }
+            if let Err(c) = self.live.check() {
+                return Ok(Some(c));
+            }
+            for &i in &pending {
+                let since = self.agents[i].restarting.map(|r| r.0);
+                if since.is_some_and(|t| t.elapsed() > limit) {
+                    self.agents[i].restarting = None;
+                    let t = self.t_of(k);
+                    self.faults.note(
+                        k,
+                        format!(
+                            "t={t:.3} follower {}: restart failed (not ready after {} s); stays dead",
+                            i + 1,
+                            limit.as_secs()
+                        ),
+                    );
+                }
+            }
+            b.idle_sleep();
+        }
+    }
+
+    /// Validate a live fault against the scenario.
+    fn check_live(&self, kind: &FaultKind) -> Result<(), String> {
+        let sc = &self.cfg.scenario;
+        let n = sc.n_followers();
+        match kind {
+            FaultKind::Kill { agent }
+            | FaultKind::Stall { agent }
+            | FaultKind::Corrupt { agent, .. } => {
+                if *agent >= n {
+                    return Err(format!("no follower {}", agent + 1));
+                }
+            }
+            FaultKind::Delay { links, .. }
+            | FaultKind::Drop { links, .. }
+            | FaultKind::Partition { links } => {
+                for &(a, b) in links {
+                    if a >= n || b >= n || !sc.graph.neighbours(b).contains(&a) {
+                        return Err(format!("{} → {} is not a link of the graph", a + 1, b + 1));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Live commands from the orchestrator, applied from tick `k`.
+    fn take_live_commands(&mut self, k: u64) {
+        for line in child::take_commands() {
+            let cmd = match ipc_types::from_line::<PlantCommand>(&line) {
+                Ok(c) => c,
+                Err(e) => {
+                    child::log("plant", &format!("unreadable command {line:?}: {e}"));
+                    continue;
+                }
+            };
+            match cmd {
+                PlantCommand::Fault {
+                    kind,
+                    duration_ticks,
+                } => {
+                    if let Err(e) = self.check_live(&kind) {
+                        child::log("plant", &format!("live fault refused: {e}"));
+                        continue;
+                    }
+                    let end = duration_ticks.map(|d| k + d.max(1));
+                    let track = self.faults.add_live(kind.clone(), k, end, Instant::now());
+                    self.publish_link_fault(&kind, k, end, track);
+                }
+                PlantCommand::Restart { agent } => {
+                    if agent < self.agents.len() && self.agents[agent].dead {
+                        self.faults.log.end_latest("kill", agent, k);
+                        self.begin_restart(agent, k);
+                    } else {
+                        child::log(
+                            "plant",
+                            &format!("restart of follower {} refused: it is not dead", agent + 1),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A live link fault goes to the agents (before world `k`).
+    fn publish_link_fault(&self, kind: &FaultKind, k: u64, end: Option<u64>, track: usize) {
+        let (links, code, delay, p, seed) = match kind {
+            FaultKind::Delay { links, ticks } => (links, link_kind::DELAY, *ticks as u64, 0.0, 0),
+            FaultKind::Drop {
+                links,
+                probability,
+                seed,
+            } => (links, link_kind::DROP, 0, *probability, *seed),
+            FaultKind::Partition { links } => (links, link_kind::PARTITION, 0, 0.0, 0),
+            _ => return,
+        };
+        for &(from, to) in links {
+            let m = LinkFaultMsg {
+                kind: code,
+                _reserved: track as u32,
+                from: from as u32,
+                to: to as u32,
+                start_tick: k,
+                end_tick: end.unwrap_or(u64::MAX),
+                delay_ticks: delay,
+                probability: p,
+                seed,
+            };
+            if let Err(e) = self.ports.faults.send_copy(m) {
+                child::log("plant", &format!("live link fault not sent: {e:?}"));
+            }
+        }
+    }
+
+    /// Everything that happens at the start of tick `k`, before world `k`:
+    /// live commands, then scripted/live faults that start or end at `k`
+    /// (in the reference's order: per fault, its start then its end).
+    fn begin_tick(
+        &mut self,
+        k: u64,
+        tracks: &mut VecDeque<TickTrack>,
+    ) -> Result<Option<StopCause>> {
+        self.take_live_commands(k);
+        let lockstep = self.lockstep();
+        let t = self.t_of(k);
+        let mut restarted = false;
+        for idx in 0..self.faults.sched.len() {
+            let (kind, start, end, track) = {
+                let s = &self.faults.sched[idx];
+                (s.kind.clone(), s.start, s.end, s.track)
+            };
+            if start == k {
+                let onset = Instant::now();
+                if self.faults.onset[track].is_none() {
+                    self.faults.onset[track] = Some(onset);
+                }
+                match kind {
+                    FaultKind::Kill { agent } if !self.agents[agent].dead => {
+                        let pid = self.agents[agent].pid;
+                        child::send_signal(pid, libc::SIGKILL);
+                        if lockstep {
+                            // It must not see world k: wait until it is gone.
+                            wait_for(Duration::from_secs(2), || !child::pid_alive(pid));
+                        }
+                        self.faults.set_detection(track, onset);
+                        self.faults
+                            .note(k, format!("t={t:.3} follower {}: killed", agent + 1));
+                        self.declare_dead(agent, k, "killed (fault)".into(), false, tracks);
+                    }
+                    FaultKind::Stall { agent } if !self.agents[agent].dead => {
+                        let pid = self.agents[agent].pid;
+                        child::send_signal(pid, libc::SIGSTOP);
+                        if lockstep {
+                            wait_for(Duration::from_secs(2), || {
+                                !matches!(child::proc_state(pid), Some('R' | 'S' | 'D'))
+                            });
+                        }
+                        self.faults.set_detection(track, onset);
+                        self.agents[agent].stalled = true;
+                    }
+                    FaultKind::Corrupt {
+                        agent,
+                        how: Corruption::OutOfOrder,
+                    } if lockstep => self.agents[agent].ooo = true,
+                    _ => {}
+                }
+            }
+            if end == Some(k) {
+                match kind {
+                    FaultKind::Kill { agent } => {
+                        self.begin_restart(agent, k);
+                        restarted = true;
+                    }
+                    FaultKind::Stall { agent } => {
+                        let a = &mut self.agents[agent];
+                        if a.stalled {
+                            a.stalled = false;
+                            a.last_seen = Instant::now();
+                            if lockstep {
+                                self.faults.resume_after_publish.push(agent);
+                            } else {
+                                child::send_signal(a.pid, libc::SIGCONT);
+                            }
+                        }
+                    }
+                    FaultKind::Corrupt {
+                        agent,
+                        how: Corruption::OutOfOrder,
+                    } => {
+                        let a = &mut self.agents[agent];
+                        a.ooo = false;
+                        a.tick_msg = None;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        if lockstep {
+            if restarted || self.agents.iter().any(|a| a.restarting.is_some()) {
+                return self.wait_restarts(k);
+            }
+        } else {
+            self.poll_restarts(k)?;
+        }
+        Ok(None)
+    }
+
+    /// Right after world `k` is published (lockstep): resume stalled agents,
+    /// whose newest world is now `k`.
+    fn after_publish(&mut self) {
+        for i in std::mem::take(&mut self.faults.resume_after_publish) {
+            child::send_signal(self.agents[i].pid, libc::SIGCONT);
+        }
+    }
+
+    /// After tick `k` is decided: fault reports and the periodic status.
+    fn end_tick(&mut self, k: u64, world: &World, applied: &Applied) {
+        self.faults.log.observe(world, &applied.status);
+        self.faults.detections(k);
+        if k.is_multiple_of(64) && self.last_status.elapsed() >= Duration::from_millis(100) {
+            self.last_status = Instant::now();
+            let agents = self
+                .agents
+                .iter()
+                .enumerate()
+                .map(|(i, a)| AgentLive {
+                    agent: i,
+                    pid: a.pid,
+                    state: if a.restarting.is_some() {
+                        "restarting".into()
+                    } else if a.dead {
+                        "dead".into()
+                    } else if a.stalled {
+                        "stalled".into()
+                    } else {
+                        applied.status[i].as_str().into()
+                    },
+                    command_age_ticks: a.latest.map(|c| k.saturating_sub(c.tick)),
+                    missed: self.stats.missed_per_agent[i],
+                })
+                .collect();
+            self.events.send(&Event::Status(PlantStatus {
+                tick: k,
+                t: world.t,
+                total: self.cfg.scenario.ticks(),
+                agents,
+                missed_ticks: self.stats.missed_ticks,
+                rejected_commands: applied.failsafe.rejected().iter().sum(),
+            }));
+        }
+    }
+}
+
+/// Returns (ticks done, stop cause, rejected commands).
 fn lockstep(
-    cfg: &LaunchConfig,
-    ports: &Ports,
+    rt: &mut Rt<'_>,
     plant: &mut Plant,
     recorder: &mut RecordSink,
-    agents: &mut [AgentState],
-    stats: &mut Stats,
-    live: &mut Liveness,
-    events: &mut EventWriter,
-) -> Result<(u64, Option<StopCause>)> {
-    let sc = &cfg.scenario;
-    let n = agents.len();
+) -> Result<(u64, Option<StopCause>, u64)> {
+    let sc = &rt.cfg.scenario;
+    let n = rt.agents.len();
     let total = sc.ticks();
     let timeout = Duration::from_millis(u64::from(sc.runtime.agent_timeout_ticks))
         .max(Duration::from_secs(1));
@@ -703,22 +1302,26 @@ fn lockstep(
     let mut applied = Applied::new(sc);
     let mut tracks: VecDeque<TickTrack> = VecDeque::with_capacity(2);
     for k in 0..total {
-        if let Err(c) = live.check() {
-            return Ok((k, Some(c)));
+        if let Err(c) = rt.live.check() {
+            return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));
+        }
+        tracks.clear();
+        if let Some(c) = rt.begin_tick(k, &mut tracks)? {
+            return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));
         }
         plant.world_into(&mut world);
-        let t_pub = publish(ports, &world, &mut msg)?;
-        tracks.clear();
-        tracks.push_back(new_track(k, t_pub, agents));
+        let t_pub = publish(rt.ports, &world, &mut msg)?;
+        rt.after_publish();
+        tracks.push_back(new_track(k, t_pub, &rt.agents));
         let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
         let mut last_proc_check = Instant::now();
         loop {
-            drain_commands(ports, agents, &mut tracks, stats)?;
+            drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, true)?;
             if tracks[0].remaining == 0 {
                 break;
             }
-            if let Err(c) = live.check() {
-                return Ok((k, Some(c)));
+            if let Err(c) = rt.live.check() {
+                return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));
             }
             if backoff.elapsed() > Duration::from_millis(10)
                 && last_proc_check.elapsed() > Duration::from_millis(10)
@@ -728,60 +1331,45 @@ fn lockstep(
                     if tracks[0].got[i] {
                         continue;
                     }
-                    if !child::pid_alive(agents[i].pid) {
-                        declare_dead(
-                            i,
-                            k,
-                            "process gone".into(),
-                            agents,
-                            stats,
-                            events,
-                            &mut tracks,
-                        );
+                    let pid = rt.agents[i].pid;
+                    if !child::pid_alive(pid) {
+                        rt.declare_dead(i, k, "process gone".into(), true, &mut tracks);
                     } else if backoff.elapsed() > timeout {
-                        declare_dead(
-                            i,
-                            k,
-                            format!("no command for {} ms", timeout.as_millis()),
-                            agents,
-                            stats,
-                            events,
-                            &mut tracks,
-                        );
+                        // Fenced: it must not come back with stale state.
+                        child::send_signal(pid, libc::SIGKILL);
+                        let reason =
+                            format!("no command for {} ms; killed (fenced)", timeout.as_millis());
+                        rt.declare_dead(i, k, reason, true, &mut tracks);
                     }
                 }
                 continue;
             }
             backoff.idle_sleep();
         }
-        applied.decide(k, &world, agents);
+        applied.decide(k, &world, &mut rt.agents);
         recorder.record(&world, plant, &applied)?;
+        rt.end_tick(k, &world, &applied);
         plant.step(&applied.inputs);
-        progress(k + 1, total, events);
+        progress(k + 1, total, rt.events);
     }
-    Ok((total, None))
+    Ok((total, None, applied.failsafe.rejected().iter().sum()))
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Returns (ticks done, stop cause, rejected commands).
 fn realtime(
-    cfg: &LaunchConfig,
-    ports: &Ports,
+    rt: &mut Rt<'_>,
     plant: &mut Plant,
     recorder: &mut RecordSink,
-    agents: &mut [AgentState],
-    stats: &mut Stats,
-    live: &mut Liveness,
-    events: &mut EventWriter,
-) -> Result<(u64, Option<StopCause>)> {
-    let sc = &cfg.scenario;
-    let n = agents.len();
+) -> Result<(u64, Option<StopCause>, u64)> {
+    let sc = &rt.cfg.scenario;
+    let n = rt.agents.len();
     let total = sc.ticks();
     let dt = Duration::from_secs_f64(sc.dt);
-    let timeout_ticks = u64::from(sc.runtime.agent_timeout_ticks);
     let mut world = plant.world();
     let mut msg = WorldMsg::default();
     let mut applied = Applied::new(sc);
     let mut tracks: VecDeque<TickTrack> = VecDeque::with_capacity(4);
+    let mut last_proc_check = vec![0u64; n];
     // Tick k is published at start + k dt.
     let start = Instant::now() + Duration::from_millis(1);
     for k in 0..total {
@@ -789,22 +1377,23 @@ fn realtime(
         // Sleeps overshoot by ~40–110 µs on this VM class: poll the last 200 µs.
         wait::sleep_until(deadline, Duration::from_micros(200));
         let late = Instant::now().saturating_duration_since(deadline);
-        stats.max_lateness = stats.max_lateness.max(late);
+        rt.stats.max_lateness = rt.stats.max_lateness.max(late);
         if late > dt {
-            stats.overruns += 1;
+            rt.stats.overruns += 1;
         }
-        if let Err(c) = live.check() {
-            return Ok((k, Some(c)));
+        if let Err(c) = rt.live.check() {
+            return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));
         }
+        rt.begin_tick(k, &mut tracks)?;
         plant.world_into(&mut world);
-        let t_pub = publish(ports, &world, &mut msg)?;
-        if let Some(w) = &ports.wake {
+        let t_pub = publish(rt.ports, &world, &mut msg)?;
+        if let Some(w) = &rt.ports.wake {
             let _ = w.notify();
         }
         while tracks.len() >= 4 {
             tracks.pop_front();
         }
-        tracks.push_back(new_track(k, t_pub, agents));
+        tracks.push_back(new_track(k, t_pub, &rt.agents));
 
         // Collect until the next deadline: poll while commands of tick k are
         // outstanding (briefly yielding, then short naps), sleep otherwise.
@@ -814,7 +1403,7 @@ fn realtime(
             nap: Duration::from_micros(40),
         });
         loop {
-            drain_commands(ports, agents, &mut tracks, stats)?;
+            drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, false)?;
             let now = Instant::now();
             if now + Duration::from_micros(30) >= next {
                 break;
@@ -828,35 +1417,39 @@ fn realtime(
             let left = next - now;
             backoff.idle(|nap| std::thread::sleep(nap.min(left)));
         }
-        drain_commands(ports, agents, &mut tracks, stats)?;
+        drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, false)?;
 
         // Zero-order hold with the newest command; a live agent whose tick-k
-        // command has not arrived missed its deadline.
+        // command has not arrived missed its deadline. A silent agent is
+        // flown by the failsafe; one whose process is gone is dead (checked
+        // every 10 ticks while it is silent).
         let mut missed = false;
-        for i in 0..n {
-            let a = &agents[i];
-            let fresh = a.latest.is_some_and(|c| c.tick == k);
-            if !a.dead && !fresh {
-                stats.missed_per_agent[i] += 1;
-                missed = true;
+        for (i, checked) in last_proc_check.iter_mut().enumerate() {
+            let a = &rt.agents[i];
+            if !a.expected() {
+                continue;
             }
-            let age = a.latest.map(|c| k.saturating_sub(c.tick)).unwrap_or(k + 1);
-            if !a.dead && (age > timeout_ticks || (k % 50 == 0 && !child::pid_alive(a.pid))) {
-                let reason = if age > timeout_ticks {
-                    format!("no command for {age} ticks")
-                } else {
-                    "process gone".to_string()
-                };
-                declare_dead(i, k, reason, agents, stats, events, &mut tracks);
+            let fresh = a.latest.is_some_and(|c| c.tick == k);
+            if fresh {
+                continue;
+            }
+            rt.stats.missed_per_agent[i] += 1;
+            missed = true;
+            if k >= *checked + 10 {
+                *checked = k;
+                if !child::pid_alive(a.pid) {
+                    rt.declare_dead(i, k, "process gone".into(), true, &mut tracks);
+                }
             }
         }
         if missed {
-            stats.missed_ticks += 1;
+            rt.stats.missed_ticks += 1;
         }
-        applied.decide(k, &world, agents);
+        applied.decide(k, &world, &mut rt.agents);
         recorder.record(&world, plant, &applied)?;
+        rt.end_tick(k, &world, &applied);
         plant.step(&applied.inputs);
-        progress(k + 1, total, events);
+        progress(k + 1, total, rt.events);
     }
-    Ok((total, None))
+    Ok((total, None, applied.failsafe.rejected().iter().sum()))
 }

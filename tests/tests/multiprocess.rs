@@ -344,17 +344,23 @@ fn a_killed_orchestrator_takes_its_children_down_and_the_next_run_cleans_up() {
     );
 }
 
+/// An agent killed from outside is a fault, not a failure: the run goes on
+/// with the failsafe flying that UAV and ends with exit status 0.
 #[test]
-fn a_crashed_agent_ends_the_run_cleanly() {
+fn a_crashed_agent_is_a_fault_not_a_run_failure() {
     let _g = serial();
     let d = tmp();
-    let mut o = Orch::up(&paper(), &d.path().join("run"), &["--mode", "lockstep"]);
+    let mut o = Orch::up(
+        &paper(),
+        &d.path().join("run"),
+        &["--mode", "lockstep", "--duration", "20"],
+    );
     assert!(
         o.wait_for_children(4, Duration::from_secs(20)),
         "children did not start:\n{}",
         o.output()
     );
-    std::thread::sleep(Duration::from_millis(500));
+    std::thread::sleep(Duration::from_millis(300));
     let kids = o.note_children();
     let victim = *kids
         .iter()
@@ -364,23 +370,32 @@ fn a_crashed_agent_ends_the_run_cleanly() {
     unsafe {
         libc::kill(victim as libc::pid_t, libc::SIGKILL);
     }
-    let st = o.wait(Duration::from_secs(30));
-    assert_eq!(
-        exit_code(&st),
-        Some(3),
+    let st = o.wait(Duration::from_secs(60));
+    assert!(
+        st.success(),
         "exit status after an agent crash: {st}\n{}",
         o.output()
     );
     let s = o.summary();
-    assert_eq!(s["ending"], "child-failed", "{s}");
-    assert_eq!(s["complete"], false);
-    let why = s["failure"].as_str().unwrap_or_default();
-    assert!(
-        why.contains("agent-") && why.contains(&victim.to_string()),
-        "failure: {why}"
-    );
+    assert_eq!(s["ending"], "completed", "{s}");
+    assert_eq!(s["ticks"]["count"], 20_000);
     let (plant, agents) = pids(&s);
-    assert!(agents.contains(&victim));
+    let idx = agents
+        .iter()
+        .position(|&p| p == victim)
+        .expect("victim among the agents");
+    let dead = s["dead_agents"].as_array().expect("dead_agents");
+    assert!(
+        dead.iter().any(|x| x["agent"] == idx),
+        "dead_agents {dead:?} lacks agent {idx}"
+    );
+    let exits = s["agent_exits"].as_array().expect("agent_exits");
+    assert!(
+        exits.iter().any(
+            |x| x["pid"] == victim && x["exit"].as_str().is_some_and(|e| e.contains("SIGKILL"))
+        ),
+        "agent_exits {exits:?}"
+    );
     let mut ps = agents;
     ps.push(plant);
     ps.extend(kids);

@@ -20,10 +20,14 @@ enum Down {
     Stop,
 }
 
-/// Per-thread CPU placement.
-fn pin(cpu: Option<usize>) {
+/// Per-thread CPU placement and, in realtime mode, the runtime's realtime
+/// settings (timer slack 1 µs, SCHED_FIFO where permitted).
+fn setup_thread(cpu: Option<usize>, mode: BenchMode) {
     if let Some(c) = cpu {
         ipc_types::child::pin_to_cpu(c);
+    }
+    if mode == BenchMode::Realtime {
+        ipc_types::child::realtime_scheduling(Some(super::spawn::RT_PRIORITY));
     }
 }
 
@@ -66,7 +70,7 @@ pub fn run(
             std::thread::Builder::new()
                 .name(format!("bench-agent-{i}"))
                 .spawn(move || -> NodeReport {
-                    pin(cpu);
+                    setup_thread(cpu, mode);
                     let mut core = AgentCore::new(i, my_rx.len(), warmup);
                     loop {
                         let w = match rx.recv() {
@@ -97,35 +101,28 @@ pub fn run(
         );
     }
     drop(cmd_tx);
-    pin(cpu_of(0));
-    let plant = plant(n, mode, ticks, warmup, dt_ns, &down_tx, &cmd_rx);
-    for t in &down_tx {
-        let _ = t.send(Down::Stop);
-    }
-    drop(down_tx);
+    // The plant is a thread of its own too: the caller's placement and
+    // scheduling stay untouched.
+    let cpu = cpu_of(0);
+    let plant = std::thread::Builder::new()
+        .name("bench-plant".into())
+        .spawn(move || {
+            setup_thread(cpu, mode);
+            let r = plant(n, mode, ticks, warmup, dt_ns, &down_tx, &cmd_rx);
+            for t in &down_tx {
+                let _ = t.send(Down::Stop);
+            }
+            r
+        })
+        .map_err(|e| anyhow!("starting the plant thread: {e}"))?;
+    let plant = plant
+        .join()
+        .map_err(|_| anyhow!("the plant thread panicked"))?;
     let mut agents = Vec::with_capacity(n);
     for h in handles {
         agents.push(h.join().map_err(|_| anyhow!("an agent thread panicked"))?);
     }
-    // Unpin the calling thread again.
-    if cpu_of(0).is_some() {
-        unpin();
-    }
     Ok((plant?, agents))
-}
-
-fn unpin() {
-    // SAFETY: plain libc calls on a zeroed cpu_set_t.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for c in 0..std::thread::available_parallelism()
-            .map(|x| x.get())
-            .unwrap_or(1)
-        {
-            libc::CPU_SET(c, &mut set);
-        }
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
-    }
 }
 
 fn plant(

@@ -22,6 +22,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use ipc_types::services::{self, PubSub};
 use ipc_types::wait::{self, Backoff, WaitPolicy};
 use ipc_types::{
@@ -102,6 +103,39 @@ fn command_wake_svc(node: &Node<ipc::Service>, run_id: &str) -> Result<services:
             Ok(f) => return Ok(f),
             Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
             Err(x) => return Err(e(&name, x)),
+        }
+    }
+}
+
+/// The newest world: copied out of shared memory (as agent/src/main.rs
+/// does), or read in place from the held sample (`iox_in_place`).
+struct WorldIn {
+    copy: WorldMsg,
+    sample: Option<Sample<ipc::Service, WorldMsg, ()>>,
+    in_place: bool,
+}
+
+impl WorldIn {
+    /// Take every pending world, keep the newest; true if there was one.
+    #[inline]
+    fn poll(&mut self, sub: &Sub<WorldMsg>) -> Result<bool> {
+        let mut got = false;
+        while let Some(s) = sub.receive().map_err(|x| e("world receive", x))? {
+            if self.in_place {
+                // Replacing the held sample releases the older one.
+                self.sample = Some(s);
+            } else {
+                self.copy = *s;
+            }
+            got = true;
+        }
+        Ok(got)
+    }
+    #[inline]
+    fn get(&self) -> &WorldMsg {
+        match &self.sample {
+            Some(s) => s,
+            None => &self.copy,
         }
     }
 }
@@ -373,13 +407,10 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     };
     let mut watch = Watch::new(cfg.orchestrator_pid, cfg.plant_pid);
 
-    let newest_world = |buf: &mut WorldMsg| -> Result<bool> {
-        let mut got = false;
-        while let Some(s) = world.receive().map_err(|x| e("world receive", x))? {
-            *buf = *s;
-            got = true;
-        }
-        Ok(got)
+    let mut w = WorldIn {
+        copy: WorldMsg::default(),
+        sample: None,
+        in_place: cfg.iox_in_place,
     };
     let stop_received = || -> Result<bool> {
         let mut stop = false;
@@ -390,12 +421,11 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     };
 
     // ---- connect, announce, wait for tick 0 (as agent/src/main.rs) ------------
-    let mut w = WorldMsg::default();
     let mut last_ready: Option<Instant> = None;
     let setup = Instant::now();
     let mut backoff = Backoff::new(WaitPolicy::SETUP);
     loop {
-        if newest_world(&mut w)? {
+        if w.poll(&world)? {
             break;
         }
         if stop_received()? {
@@ -440,7 +470,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         let started = Instant::now();
         if let Some((_, sub)) = &leader {
             while let Some(s) = sub.receive().map_err(|x| e("leader receive", x))? {
-                if s.tick <= w.tick {
+                if s.tick <= w.get().tick {
                     core.leader(*s);
                 }
             }
@@ -450,7 +480,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
                 core.estimate(slot, *s);
             }
         }
-        let (mut est, cmd) = core.step(&w);
+        let (mut est, cmd) = core.step(w.get());
         est.sent_ns = now_ns();
         estimate.send_copy(est).map_err(|x| e("estimate send", x))?;
         command.send_copy(cmd).map_err(|x| e("command send", x))?;
@@ -462,7 +492,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         if event {
             let l = wake.as_ref().ok_or_else(|| anyhow!("no wake listener"))?;
             loop {
-                if newest_world(&mut w)? {
+                if w.poll(&world)? {
                     break;
                 }
                 if stop_received()? {
@@ -484,7 +514,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         }
         let mut backoff = Backoff::new(policy);
         loop {
-            if newest_world(&mut w)? {
+            if w.poll(&world)? {
                 break;
             }
             if backoff.polls() % 16 == 15 {

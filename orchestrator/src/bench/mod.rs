@@ -32,7 +32,10 @@
 //! `SAFESWARM_BENCH_MODES` (`lockstep,realtime`), `SAFESWARM_BENCH_TRANSPORTS`
 //! (`iceoryx2,iceoryx2-event,uds,in-process`), `SAFESWARM_BENCH_REPEAT` (1),
 //! `SAFESWARM_BENCH_REALTIME_TICKS` (5000), `SAFESWARM_BENCH_WARMUP` (1000),
-//! `SAFESWARM_BENCH_PIN` (`none` | `spread` | `one`).
+//! `SAFESWARM_BENCH_PIN` (`spread`: plant on CPU 0, agent i on CPU (i+1) mod
+//! cpus, the runtime's `pin_cpus` placement, for every transport alike;
+//! `none`; `one`), `SAFESWARM_BENCH_IN_PLACE` (`1`: iceoryx2 agents read the
+//! world in place instead of copying it out as `agent/src/main.rs` does).
 
 mod common;
 mod inproc;
@@ -91,6 +94,9 @@ pub struct BenchExtras {
     /// Leading ticks excluded: min(this, ticks / 5).
     pub warmup: u64,
     pub pin: Pin,
+    /// iceoryx2 agents read the world in place (zero-copy) instead of
+    /// copying it out of shared memory as `agent/src/main.rs` does.
+    pub iox_in_place: bool,
 }
 
 impl Default for BenchExtras {
@@ -101,7 +107,8 @@ impl Default for BenchExtras {
             repeat: 1,
             realtime_ticks: 5000,
             warmup: 1000,
-            pin: Pin::None,
+            pin: Pin::Spread,
+            iox_in_place: false,
         }
     }
 }
@@ -144,6 +151,9 @@ impl BenchExtras {
         }
         if let Some(v) = var("SAFESWARM_BENCH_WARMUP") {
             x.warmup = num("SAFESWARM_BENCH_WARMUP", v)?;
+        }
+        if let Some(v) = var("SAFESWARM_BENCH_IN_PLACE") {
+            x.iox_in_place = matches!(v.trim(), "1" | "true" | "yes");
         }
         if let Some(v) = var("SAFESWARM_BENCH_PIN") {
             x.pin = match v.trim() {
@@ -290,6 +300,7 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
                     ticks,
                     warmup,
                     pin: x.pin,
+                    iox_in_place: x.iox_in_place,
                     interrupted: &interrupted,
                 });
                 done += 1;

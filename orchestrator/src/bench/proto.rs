@@ -107,6 +107,9 @@ pub struct NodeConfig {
     pub uds: Option<UdsFds>,
     /// Pin the process to this CPU.
     pub cpu: Option<usize>,
+    /// iceoryx2 agents read the world in place from the sample instead of
+    /// copying it out (the runtime copies).
+    pub iox_in_place: bool,
 }
 
 /// Length-prefixed bincode frame.
@@ -376,6 +379,7 @@ mod tests {
                 edges: vec![(2, 7)],
             }),
             cpu: None,
+            iox_in_place: false,
         };
         let mut buf = Vec::new();
         write_config(&mut buf, &cfg).unwrap();

@@ -30,16 +30,31 @@ pub struct Measure<'a> {
     pub ticks: u64,
     pub warmup: u64,
     pub pin: Pin,
+    pub iox_in_place: bool,
     pub interrupted: &'a AtomicBool,
 }
 
 /// Realtime tick period: 1 kHz.
 pub const DT_NS: u64 = 1_000_000;
 
+/// Online CPUs of the machine (not this thread's affinity mask, which
+/// `available_parallelism` would report).
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n >= 1 {
+        n as usize
+    } else {
+        1
+    }
+}
+
+/// The runtime's realtime settings (`ipc_types::child::start`): timer slack
+/// 1 µs and SCHED_FIFO at this priority where permitted.
+pub const RT_PRIORITY: i32 = 10;
+
 fn cpu_for(pin: Pin, slot: usize) -> Option<usize> {
-    let cpus = std::thread::available_parallelism()
-        .map(|x| x.get())
-        .unwrap_or(1);
+    let cpus = online_cpus();
     match pin {
         Pin::None => None,
         Pin::One => Some(0),
@@ -250,6 +265,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         plant_pid: 0,
         uds: None,
         cpu: cpu_for(m.pin, 0),
+        iox_in_place: m.iox_in_place,
     };
     let mut nodes: Vec<Node> = Vec::with_capacity(n + 1);
     let plant_fds: Vec<i32> = plant_ends.iter().map(|f| f.as_raw_fd()).collect();
@@ -353,6 +369,9 @@ pub fn node_main() -> Result<()> {
     };
     if let Some(c) = cfg.cpu {
         ipc_types::child::pin_to_cpu(c);
+    }
+    if cfg.mode == BenchMode::Realtime {
+        ipc_types::child::realtime_scheduling(Some(RT_PRIORITY));
     }
     let report = match (cfg.role, cfg.transport) {
         (NodeRole::Plant, Transport::Iceoryx2 | Transport::Iceoryx2Event) => iox::plant(&cfg)?,

@@ -173,6 +173,18 @@ impl ChildProc {
         }
     }
 
+    /// Write one line (a command) on the child's stdin.
+    pub fn send_line(&mut self, line: &str) -> bool {
+        match self.stdin.as_mut() {
+            Some(s) => {
+                let mut l = line.trim_end().to_string();
+                l.push('\n');
+                s.write_all(l.as_bytes()).and_then(|_| s.flush()).is_ok()
+            }
+            None => false,
+        }
+    }
+
     pub fn signal(&self, sig: i32) {
         if self.reaped.is_none() {
             // SAFETY: kill on our own unreaped child's pid (cannot be reused yet).
