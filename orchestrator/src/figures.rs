@@ -83,7 +83,11 @@ pub fn draw_all(
 }
 
 /// Grey bands over the fault intervals, from `lo` to `hi` on the y axis.
-fn fault_bands(spans: &[(f64, f64)], lo: f64, hi: f64) -> impl Iterator<Item = Rectangle<(f64, f64)>> + '_ {
+fn fault_bands(
+    spans: &[(f64, f64)],
+    lo: f64,
+    hi: f64,
+) -> impl Iterator<Item = Rectangle<(f64, f64)>> + '_ {
     spans
         .iter()
         .map(move |&(a, b)| Rectangle::new([(a, lo), (b, hi)], BLACK.mix(0.12).filled()))
@@ -256,7 +260,9 @@ fn snapshots(s: &PlotSeries, path: &Path) -> Result<()> {
         let k_star = best.1;
         let t_star = s.t[k_star];
         let (ta, tb) = (t_star - 10.0, t_star + 10.0);
-        let window: Vec<usize> = (0..s.t.len()).filter(|&k| s.t[k] >= ta && s.t[k] <= tb).collect();
+        let window: Vec<usize> = (0..s.t.len())
+            .filter(|&k| s.t[k] >= ta && s.t[k] <= tb)
+            .collect();
         draw_snapshot(s, panel, j, k_star, &window)?;
     }
     root.present().map_err(err)?;
@@ -310,21 +316,30 @@ fn draw_snapshot(
             .collect()
     };
     chart
-        .draw_series(std::iter::once(Polygon::new(ring(r), BLACK.mix(0.12).filled())))
+        .draw_series(std::iter::once(Polygon::new(
+            ring(r),
+            BLACK.mix(0.12).filled(),
+        )))
         .map_err(err)?;
     for (i, p) in s.p.iter().enumerate() {
         let dz = p[k_star][2] - c[2];
         if dz.abs() < r {
             let cut = (r * r - dz * dz).sqrt();
             chart
-                .draw_series(LineSeries::new(ring(cut), colour(i).mix(0.8).stroke_width(1)))
+                .draw_series(LineSeries::new(
+                    ring(cut),
+                    colour(i).mix(0.8).stroke_width(1),
+                ))
                 .map_err(err)?;
         }
     }
     for (i, p) in s.p.iter().enumerate() {
         let col = colour(i);
         chart
-            .draw_series(LineSeries::new(window.iter().map(|&k| (p[k][0], p[k][1])), col.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                window.iter().map(|&k| (p[k][0], p[k][1])),
+                col.stroke_width(2),
+            ))
             .map_err(err)?;
         let q = p[k_star];
         chart
@@ -365,11 +380,16 @@ fn tracking(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
                 .map(|(a, b)| Rectangle::new([(a, 0.0), (b, top)], RED.mix(0.15).filled())),
         )
         .map_err(err)?;
-    chart.draw_series(fault_bands(spans, 0.0, top)).map_err(err)?;
+    chart
+        .draw_series(fault_bands(spans, 0.0, top))
+        .map_err(err)?;
     for (i, e) in s.err.iter().enumerate() {
         let c = colour(i);
         chart
-            .draw_series(LineSeries::new(s.t.iter().copied().zip(e.iter().copied()), c.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                s.t.iter().copied().zip(e.iter().copied()),
+                c.stroke_width(2),
+            ))
             .map_err(err)?
             .label(format!("UAV {}", i + 1))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
@@ -394,11 +414,10 @@ fn barrier(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
     root.fill(&WHITE).map_err(err)?;
     let (t0, t1) = (s.t[0], *s.t.last().unwrap_or(&1.0));
     for (j, panel) in root.split_evenly((rows, cols)).iter().enumerate().take(m) {
-        let min_h = s
-            .h
-            .iter()
-            .flat_map(|h| h[j].iter().copied())
-            .fold(f64::INFINITY, f64::min);
+        let min_h =
+            s.h.iter()
+                .flat_map(|h| h[j].iter().copied())
+                .fold(f64::INFINITY, f64::min);
         let r = s.obstacle_radius[j];
         let cap = (20.0 * r * r).max(4.0 * min_h.max(0.0)).max(50.0);
         let lo = (min_h.min(0.0)) - 0.05 * cap;
@@ -418,9 +437,14 @@ fn barrier(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(err)?;
-        chart.draw_series(fault_bands(spans, lo, cap)).map_err(err)?;
         chart
-            .draw_series(LineSeries::new(vec![(t0, 0.0), (t1, 0.0)], RED.stroke_width(1)))
+            .draw_series(fault_bands(spans, lo, cap))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(
+                vec![(t0, 0.0), (t1, 0.0)],
+                RED.stroke_width(1),
+            ))
             .map_err(err)?;
         for (i, h) in s.h.iter().enumerate() {
             let c = colour(i);
@@ -444,19 +468,17 @@ fn control(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
     root.fill(&WHITE).map_err(err)?;
     let (title, body) = root.split_vertically(40);
     title
-        .titled("control input u (thick) vs nominal u_n (thin) (Fig. 6)", ("sans-serif", 24))
+        .titled(
+            "control input u (thick) vs nominal u_n (thin) (Fig. 6)",
+            ("sans-serif", 24),
+        )
         .map_err(err)?;
     let (t0, t1) = (s.t[0], *s.t.last().unwrap_or(&1.0));
     let panels = body.split_evenly((n, 3));
     for i in 0..n {
         for axis in 0..3 {
             let panel = &panels[i * 3 + axis];
-            let (lo, hi) = bounds(
-                s.u[i]
-                    .iter()
-                    .chain(&s.u_nominal[i])
-                    .map(|u| u[axis]),
-            );
+            let (lo, hi) = bounds(s.u[i].iter().chain(&s.u_nominal[i]).map(|u| u[axis]));
             let mut chart = ChartBuilder::on(panel)
                 .caption(
                     format!("UAV {} u_{}", i + 1, ["x", "y", "z"][axis]),
@@ -475,7 +497,9 @@ fn control(s: &PlotSeries, spans: &[(f64, f64)], path: &Path) -> Result<()> {
             chart.draw_series(fault_bands(spans, lo, hi)).map_err(err)?;
             chart
                 .draw_series(LineSeries::new(
-                    s.t.iter().copied().zip(s.u_nominal[i].iter().map(|u| u[axis])),
+                    s.t.iter()
+                        .copied()
+                        .zip(s.u_nominal[i].iter().map(|u| u[axis])),
                     BLACK.mix(0.6).stroke_width(1),
                 ))
                 .map_err(err)?;

@@ -28,7 +28,6 @@ use plant::record::{AgentReport, FollowerStatus, Recorder, RunMetrics};
 use plant::{Plant, World};
 use scenario::{Corruption, FaultKind, Scenario};
 
-
 /// How an in-process run ended.
 pub struct InProcessOutcome {
     pub metrics: RunMetrics,
@@ -113,7 +112,8 @@ pub fn run(
     let n = scenario.n_followers();
     let total = scenario.ticks();
     let csv_path = out_dir.join("trajectory.csv");
-    let csv = File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
+    let csv =
+        File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
     let mut recorder = Recorder::new(scenario, BufWriter::with_capacity(1 << 20, csv))
         .context("starting the recorder")?;
     let mut plant = Plant::new(scenario);

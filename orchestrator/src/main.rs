@@ -80,6 +80,25 @@ enum Command {
         /// Output directory (default runs/bench-<UTC timestamp>).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Modes, comma separated (lockstep, realtime).
+        #[arg(long, value_delimiter = ',', default_value = "lockstep,realtime")]
+        modes: Vec<String>,
+        /// Transports, comma separated (iceoryx2, iceoryx2-event, uds, in-process).
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "iceoryx2,iceoryx2-event,uds,in-process"
+        )]
+        transports: Vec<String>,
+        /// Measurements per point; the one with the median round-trip p50 is reported.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        /// Ticks of a realtime measurement (at most --ticks).
+        #[arg(long, default_value_t = 5000)]
+        realtime_ticks: u64,
+        /// CPU placement: none, spread (plant on CPU 0, agents spread), one (all on CPU 0).
+        #[arg(long, default_value = "spread")]
+        pin: String,
         /// No progress lines.
         #[arg(long, short)]
         quiet: bool,
@@ -250,15 +269,52 @@ fn run(cli: Cli) -> Result<ExitCode> {
             agents,
             ticks,
             out,
+            modes,
+            transports,
+            repeat,
+            realtime_ticks,
+            pin,
             quiet,
         } => {
+            use orchestrator::bench::{BenchExtras, BenchMode, Pin, Transport};
+            let mut extras = BenchExtras::from_env()?;
+            extras.modes = modes
+                .iter()
+                .map(|m| {
+                    BenchMode::parse(m)
+                        .with_context(|| format!("--modes: {m:?} is not lockstep or realtime"))
+                })
+                .collect::<Result<_>>()?;
+            extras.transports = transports
+                .iter()
+                .map(|t| {
+                    Transport::parse(t).with_context(|| {
+                        format!("--transports: {t:?} is not iceoryx2, iceoryx2-event, uds or in-process")
+                    })
+                })
+                .collect::<Result<_>>()?;
+            extras.repeat = repeat.clamp(1, 99);
+            extras.realtime_ticks = realtime_ticks.max(10);
+            extras.pin = match pin.as_str() {
+                "none" => Pin::None,
+                "spread" => Pin::Spread,
+                "one" => Pin::One,
+                other => anyhow::bail!("--pin: {other:?} is not none, spread or one"),
+            };
+            anyhow::ensure!(
+                !agents.is_empty() && agents.iter().all(|&n| (1..=64).contains(&n)),
+                "--agents: swarm sizes must be 1..=64"
+            );
             let out_dir = out.unwrap_or_else(|| rundir::default_dir("bench"));
-            let table = orchestrator::bench::run(&orchestrator::bench::BenchOptions {
-                agents,
-                ticks,
-                out_dir: out_dir.clone(),
-                quiet,
-            })?;
+            let table = orchestrator::bench::run_with(
+                &orchestrator::bench::BenchOptions {
+                    agents,
+                    ticks,
+                    out_dir: out_dir.clone(),
+                    quiet,
+                },
+                &extras,
+            )?;
             print!("{table}");
             println!("wrote {}", out_dir.display());
             Ok(ExitCode::SUCCESS)

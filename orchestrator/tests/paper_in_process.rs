@@ -91,7 +91,12 @@ fn paper_section5_is_safe_and_settles() {
         let t = times
             .iter()
             .zip(per)
-            .map(|(t, h)| (h[j].as_f64().unwrap_or(f64::MAX), t[j].as_f64().unwrap_or(-1.0)))
+            .map(|(t, h)| {
+                (
+                    h[j].as_f64().unwrap_or(f64::MAX),
+                    t[j].as_f64().unwrap_or(-1.0),
+                )
+            })
             .fold((f64::MAX, -1.0), |acc, x| if x.0 < acc.0 { x } else { acc })
             .1;
         assert!(
@@ -119,15 +124,25 @@ fn paper_without_the_filter_hits_an_obstacle() {
         &["--set", "safety.enabled=false", "--no-figures"],
         Duration::from_secs(240),
     );
-    assert!(f(&s, &["safety", "min_h"]) < 0.0, "unfiltered run stayed safe");
+    assert!(
+        f(&s, &["safety", "min_h"]) < 0.0,
+        "unfiltered run stayed safe"
+    );
     assert!(s["safety"]["violations"].as_u64().expect("count") > 0);
-    assert_eq!(s["qp"]["disabled"], 1_200_000, "filter off on every tick of every UAV");
+    assert_eq!(
+        s["qp"]["disabled"], 1_200_000,
+        "filter off on every tick of every UAV"
+    );
 }
 
 #[test]
 fn swap_needs_follower_avoidance() {
     let radius = 1.5; // scenarios/swap.toml, safety.follower_radius
-    let (on, _d1) = run("scenarios/swap.toml", &["--no-figures"], Duration::from_secs(240));
+    let (on, _d1) = run(
+        "scenarios/swap.toml",
+        &["--no-figures"],
+        Duration::from_secs(240),
+    );
     let d_on = f(&on, &["safety", "min_inter_agent_distance"]);
     assert!(d_on >= radius, "with avoidance: {d_on} m < {radius} m");
     let (off, _d2) = run(
@@ -136,5 +151,8 @@ fn swap_needs_follower_avoidance() {
         Duration::from_secs(240),
     );
     let d_off = f(&off, &["safety", "min_inter_agent_distance"]);
-    assert!(d_off < radius, "without avoidance they stay {d_off} m apart");
+    assert!(
+        d_off < radius,
+        "without avoidance they stay {d_off} m apart"
+    );
 }

@@ -75,7 +75,11 @@ impl FaultLog {
     pub fn new(scenario: &Scenario) -> Self {
         let mut log = Self {
             dt: scenario.dt,
-            offsets: scenario.followers.iter().map(|f| V3::from(f.offset)).collect(),
+            offsets: scenario
+                .followers
+                .iter()
+                .map(|f| V3::from(f.offset))
+                .collect(),
             tracks: Vec::new(),
         };
         for f in &scenario.faults {
@@ -87,9 +91,9 @@ impl FaultLog {
     /// Start tracking a fault that was not scripted (live command, user kill).
     pub fn add(&mut self, kind: &FaultKind, source: &str, start_tick: u64, end_tick: Option<u64>) {
         let (agents, links, link_fault) = match kind {
-            FaultKind::Kill { agent } | FaultKind::Stall { agent } | FaultKind::Corrupt { agent, .. } => {
-                (vec![*agent + 1], vec![], false)
-            }
+            FaultKind::Kill { agent }
+            | FaultKind::Stall { agent }
+            | FaultKind::Corrupt { agent, .. } => (vec![*agent + 1], vec![], false),
             FaultKind::Delay { links, .. }
             | FaultKind::Drop { links, .. }
             | FaultKind::Partition { links } => {
@@ -135,7 +139,12 @@ impl FaultLog {
 
     /// Set the wall-clock detection latency of the latest fault of `agent`.
     pub fn set_detection_ms(&mut self, agent: usize, ms: f64) {
-        if let Some(t) = self.tracks.iter_mut().rev().find(|t| t.report.agents.contains(&(agent + 1))) {
+        if let Some(t) = self
+            .tracks
+            .iter_mut()
+            .rev()
+            .find(|t| t.report.agents.contains(&(agent + 1)))
+        {
             t.report.detection_ms.get_or_insert(ms);
         }
     }
@@ -274,7 +283,11 @@ mod tests {
             // Follower 2 in formation except 0.5 m off during ticks 2..=4.
             for (i, f) in w.followers.iter_mut().enumerate() {
                 let off = V3::from(s.followers[i].offset);
-                let bump = if i == 1 && (2..=4).contains(&k) { 0.5 } else { 0.0 };
+                let bump = if i == 1 && (2..=4).contains(&k) {
+                    0.5
+                } else {
+                    0.0
+                };
                 f.p = w.leader.p + off + V3::new(bump, 0.0, 0.0);
             }
             let st = if (3..4).contains(&k) { &dead } else { &ok };
@@ -286,7 +299,10 @@ mod tests {
         assert_eq!((r.detected_tick, r.detection_ticks), (Some(3), Some(1)));
         assert!((r.max_error_all_m - 0.5).abs() < 1e-9);
         // Tick 3 follower 2 is dead: its error does not count as "live".
-        assert!((r.max_error_live_m - 0.5).abs() < 1e-9, "tick 2 it was still live");
+        assert!(
+            (r.max_error_live_m - 0.5).abs() < 1e-9,
+            "tick 2 it was still live"
+        );
         // The fault ends at tick 4; follower 2 is back in formation at tick 5.
         assert_eq!(r.resettle_s, Some(0.1));
         assert_eq!(r.affected_resettle_s, Some(0.1));

@@ -16,10 +16,10 @@
 
 #![warn(missing_docs)]
 
-pub mod failsafe;
-pub mod faultlog;
 pub mod disturbance;
 pub mod dynamics;
+pub mod failsafe;
+pub mod faultlog;
 pub mod leader;
 pub mod obstacles;
 pub mod record;

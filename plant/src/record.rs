@@ -37,8 +37,7 @@ use serde::{Deserialize, Serialize};
 use std::io::Write;
 
 /// The exact first line of `trajectory.csv` (without the newline).
-pub const CSV_HEADER: &str =
-    "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status";
+pub const CSV_HEADER: &str = "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status";
 
 /// Tracking error below which the formation counts as settled (m).
 pub const TRACKING_SETTLE_M: f64 = 0.1;
@@ -80,7 +79,6 @@ impl QpOutcome {
         matches!(self, QpOutcome::Relaxed | QpOutcome::Failed)
     }
 }
-
 
 /// A follower's status at one tick, as written in trajectory.csv.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -66,7 +66,9 @@ pub(crate) fn resolve(
         let at = |field: &str| format!("faults[{k}].{field}");
         let start_tick = match (f.at, f.at_tick) {
             (Some(_), Some(_)) => {
-                return Err(ctx.invalid(&at("at_tick"), "give `at` (seconds) or `at_tick`, not both"))
+                return Err(
+                    ctx.invalid(&at("at_tick"), "give `at` (seconds) or `at_tick`, not both")
+                )
             }
             (Some(s), None) => {
                 if s < 0.0 {
@@ -151,7 +153,10 @@ pub(crate) fn resolve(
                 if let Some(a) = agent(false)? {
                     out = graph.neighbours(a).into_iter().map(|j| (a, j)).collect();
                     if out.is_empty() {
-                        return Err(ctx.invalid(&at("agent"), format!("follower {} has no outgoing links", a + 1)));
+                        return Err(ctx.invalid(
+                            &at("agent"),
+                            format!("follower {} has no outgoing links", a + 1),
+                        ));
                     }
                 }
             }
@@ -183,10 +188,15 @@ pub(crate) fn resolve(
             FileFaultKind::Delay => {
                 let ticks = match (f.delay, f.delay_ticks) {
                     (Some(_), Some(_)) => {
-                        return Err(ctx.invalid(&at("delay_ticks"), "give `delay` (seconds) or `delay_ticks`, not both"))
+                        return Err(ctx.invalid(
+                            &at("delay_ticks"),
+                            "give `delay` (seconds) or `delay_ticks`, not both",
+                        ))
                     }
                     (Some(s), None) if s > 0.0 => to_ticks(s, dt).max(1) as u32,
-                    (Some(s), None) => return Err(ctx.invalid(&at("delay"), format!("must be > 0 s; got {s}"))),
+                    (Some(s), None) => {
+                        return Err(ctx.invalid(&at("delay"), format!("must be > 0 s; got {s}")))
+                    }
                     (None, Some(0)) => return Err(ctx.invalid(&at("delay_ticks"), "must be ≥ 1")),
                     (None, Some(t)) => t,
                     (None, None) => {
@@ -196,14 +206,22 @@ pub(crate) fn resolve(
                         ))
                     }
                 };
-                FaultKind::Delay { links: links(ctx)?, ticks }
+                FaultKind::Delay {
+                    links: links(ctx)?,
+                    ticks,
+                }
             }
             FileFaultKind::Drop => {
                 let p = f.probability.ok_or_else(|| {
-                    ctx.invalid_here(&format!("faults[{k}]"), "a drop needs `probability` in [0, 1]")
+                    ctx.invalid_here(
+                        &format!("faults[{k}]"),
+                        "a drop needs `probability` in [0, 1]",
+                    )
                 })?;
                 if !(0.0..=1.0).contains(&p) {
-                    return Err(ctx.invalid(&at("probability"), format!("must be in [0, 1]; got {p}")));
+                    return Err(
+                        ctx.invalid(&at("probability"), format!("must be in [0, 1]; got {p}"))
+                    );
                 }
                 FaultKind::Drop {
                     links: links(ctx)?,
@@ -263,8 +281,11 @@ mod tests {
     use crate::{parse, ScenarioError};
 
     fn paper() -> String {
-        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper.toml"))
-            .expect("scenarios/paper.toml")
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/paper.toml"
+        ))
+        .expect("scenarios/paper.toml")
     }
 
     fn with(fault: &str) -> Result<crate::Scenario, ScenarioError> {
@@ -289,24 +310,42 @@ mod tests {
 
     #[test]
     fn delay_of_an_agent_covers_its_outgoing_links() {
-        let s = with("kind = \"delay\"\nagent = 2\nat = 10.0\nduration = 5.0\ndelay = 0.030").expect("valid");
+        let s = with("kind = \"delay\"\nagent = 2\nat = 10.0\nduration = 5.0\ndelay = 0.030")
+            .expect("valid");
         // Paper graph: follower 2 talks to 3 and 4 (0-based 1 → 2, 1 → 3).
         assert_eq!(
             s.faults[0].kind,
-            FaultKind::Delay { links: vec![(1, 2), (1, 3)], ticks: 30 }
+            FaultKind::Delay {
+                links: vec![(1, 2), (1, 3)],
+                ticks: 30
+            }
         );
     }
 
     #[test]
     fn drop_and_corrupt_parse() {
-        let s = with("kind = \"drop\"\nlink = [2, 4]\nat_tick = 5\nprobability = 0.25\nseed = 9").expect("valid");
+        let s = with("kind = \"drop\"\nlink = [2, 4]\nat_tick = 5\nprobability = 0.25\nseed = 9")
+            .expect("valid");
         assert_eq!(
             s.faults[0].kind,
-            FaultKind::Drop { links: vec![(1, 3)], probability: 0.25, seed: 9 }
+            FaultKind::Drop {
+                links: vec![(1, 3)],
+                probability: 0.25,
+                seed: 9
+            }
         );
         assert_eq!(s.faults[0].end_tick, None);
-        let s = with("kind = \"corrupt\"\nagent = 3\nat = 1.0\nduration = 1.0\ncorrupt = \"out_of_bounds\"").expect("valid");
-        assert_eq!(s.faults[0].kind, FaultKind::Corrupt { agent: 2, how: Corruption::OutOfBounds });
+        let s = with(
+            "kind = \"corrupt\"\nagent = 3\nat = 1.0\nduration = 1.0\ncorrupt = \"out_of_bounds\"",
+        )
+        .expect("valid");
+        assert_eq!(
+            s.faults[0].kind,
+            FaultKind::Corrupt {
+                agent: 2,
+                how: Corruption::OutOfBounds
+            }
+        );
     }
 
     #[test]
@@ -316,10 +355,26 @@ mod tests {
             ("kind = \"kill\"\nagent = 9\nat = 1.0", "faults[0].agent", 2),
             ("kind = \"kill\"\nagent = 1\nat = 400.0", "faults[0].at", 3),
             ("kind = \"stall\"\nagent = 1\nat = 1.0", "faults[0]", 0),
-            ("kind = \"delay\"\nlink = [1, 4]\nat = 1.0\ndelay_ticks = 3", "faults[0].link", 2),
-            ("kind = \"drop\"\nlink = [1, 3]\nat = 1.0\nprobability = 1.5", "faults[0].probability", 4),
-            ("kind = \"kill\"\nagent = 1\nat = 1.0\nprobability = 0.5", "faults[0].probability", 4),
-            ("kind = \"partition\"\nat = 1.0\nduration = 2.0", "faults[0]", 0),
+            (
+                "kind = \"delay\"\nlink = [1, 4]\nat = 1.0\ndelay_ticks = 3",
+                "faults[0].link",
+                2,
+            ),
+            (
+                "kind = \"drop\"\nlink = [1, 3]\nat = 1.0\nprobability = 1.5",
+                "faults[0].probability",
+                4,
+            ),
+            (
+                "kind = \"kill\"\nagent = 1\nat = 1.0\nprobability = 0.5",
+                "faults[0].probability",
+                4,
+            ),
+            (
+                "kind = \"partition\"\nat = 1.0\nduration = 2.0",
+                "faults[0]",
+                0,
+            ),
         ];
         for (fault, field, rel_line) in cases {
             let (got, line) = invalid_field(fault);

@@ -11,8 +11,8 @@
 mod faults;
 mod file;
 mod locate;
-pub mod overrides;
 pub mod model;
+pub mod overrides;
 
 pub use file::{
     leader_accel_bound, DEFAULT_CONTROL, DEFAULT_DAMPING, DEFAULT_DELTA2, DEFAULT_DO,

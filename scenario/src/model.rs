@@ -313,7 +313,10 @@ pub enum FaultKind {
     /// SIGSTOP the agent for the duration, then SIGCONT.
     Stall { agent: usize },
     /// Deliver each estimate on these links `ticks` ticks late.
-    Delay { links: Vec<(usize, usize)>, ticks: u32 },
+    Delay {
+        links: Vec<(usize, usize)>,
+        ticks: u32,
+    },
     /// Lose each estimate on these links with probability `probability`
     /// (seeded generator: the same scenario drops the same messages).
     Drop {

@@ -60,20 +60,23 @@ pub fn apply(text: &str, origin: &str, overrides: &[Override]) -> Result<String,
         field: o.path.clone(),
         message,
     };
-    let mut doc: DocumentMut = text.parse().map_err(|e: toml_edit::TomlError| ScenarioError::Syntax {
-        file: origin.to_string(),
-        line: 1,
-        column: 1,
-        field: "toml".into(),
-        message: e.message().to_string(),
-    })?;
+    let mut doc: DocumentMut =
+        text.parse()
+            .map_err(|e: toml_edit::TomlError| ScenarioError::Syntax {
+                file: origin.to_string(),
+                line: 1,
+                column: 1,
+                field: "toml".into(),
+                message: e.message().to_string(),
+            })?;
     for o in overrides {
-        let value: Value = o
-            .value
-            .parse()
-            .map_err(|e: toml_edit::TomlError| bad(o, format!("not a TOML value: {}", e.message())))?;
+        let value: Value = o.value.parse().map_err(|e: toml_edit::TomlError| {
+            bad(o, format!("not a TOML value: {}", e.message()))
+        })?;
         let steps = steps(&o.path).map_err(|m| bad(o, m))?;
-        let (last, parents) = steps.split_last().ok_or_else(|| bad(o, "empty key".into()))?;
+        let (last, parents) = steps
+            .split_last()
+            .ok_or_else(|| bad(o, "empty key".into()))?;
         let mut table: &mut dyn TableLike = doc.as_table_mut();
         for step in parents {
             table = match *step {
@@ -94,7 +97,10 @@ pub fn apply(text: &str, origin: &str, overrides: &[Override]) -> Result<String,
                 table.insert(k, Item::Value(value));
             }
             Step::Index(k, _) => {
-                return Err(bad(o, format!("`{k}[..]`: name a key inside the entry, e.g. {k}[0].mass")))
+                return Err(bad(
+                    o,
+                    format!("`{k}[..]`: name a key inside the entry, e.g. {k}[0].mass"),
+                ))
             }
         }
     }
@@ -133,7 +139,12 @@ mod tests {
 
     #[test]
     fn rejects_bad_paths_and_values() {
-        for bad in ["nosuch.key=1", "followers[5].mass=1", "safety.enabled=tru e", "followers[0]=1"] {
+        for bad in [
+            "nosuch.key=1",
+            "followers[5].mass=1",
+            "safety.enabled=tru e",
+            "followers[0]=1",
+        ] {
             let err = set(bad).expect_err(bad).to_string();
             assert!(err.contains("--set"), "{bad}: {err}");
         }
