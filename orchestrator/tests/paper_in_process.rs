@@ -156,3 +156,54 @@ fn swap_needs_follower_avoidance() {
         "without avoidance they stay {d_off} m apart"
     );
 }
+
+/// The shipped fault scenarios run to completion; no follower with a live
+/// controller comes near an obstacle; the restarted follower of
+/// kill-restart.toml is back in formation within the fixed-time bounds of
+/// Theorem 1 (29) (ω = 1/2) plus the distributed observer's (17).
+#[test]
+fn shipped_fault_scenarios_degrade_gracefully() {
+    let root = repo();
+    let s = scenario::load(&root.join("scenarios/kill-restart.toml")).expect("kill-restart.toml");
+    let bound = agent::formation::fixed_time_bound(&s.control, 0.5).expect("(29)")
+        + agent::distributed_observer::fixed_time_bound(&s.observer, &s.graph, s.n_followers())
+            .expect("(17)");
+    for name in ["kill-restart", "link-delay", "link-drop"] {
+        let (sum, _dir) = run(
+            &format!("scenarios/{name}.toml"),
+            &["--no-figures"],
+            Duration::from_secs(240),
+        );
+        assert_eq!(sum["complete"], true, "{name}");
+        assert!(
+            f(&sum, &["safety", "min_h"]) > 0.0,
+            "{name}: an obstacle was hit"
+        );
+        let faults = sum["faults"].as_array().expect("faults");
+        assert_eq!(faults.len(), 1, "{name}: one scripted fault");
+        let fault = &faults[0];
+        assert!(f(fault, &["min_h_live"]) > 0.0, "{name}: {fault}");
+        if name == "kill-restart" {
+            assert_eq!(fault["kind"], "kill");
+            assert_eq!(fault["agents"], serde_json::json!([2]));
+            assert_eq!(fault["detection_ticks"], 0);
+            let back = f(fault, &["affected_resettle_s"]);
+            assert!(
+                back < bound,
+                "restarted follower needs {back} s, bound (29)+(17) = {bound} s"
+            );
+            let events: Vec<&str> = sum["events"]
+                .as_array()
+                .expect("events")
+                .iter()
+                .filter_map(|e| e.as_str())
+                .collect();
+            assert!(
+                events
+                    .iter()
+                    .any(|e| e.contains("follower 4: no path to the leader")),
+                "follower 4 must report being cut off: {events:?}"
+            );
+        }
+    }
+}
