@@ -270,8 +270,8 @@ pub fn format_status(v: &Value) -> String {
         for x in a {
             out.push_str(&format!(
                 "  {:<6} {:<8} {:<9} {:<11} {:<12} {}\n",
-                x["agent"],
-                x["pid"],
+                x["agent"].to_string(),
+                x["pid"].to_string(),
                 x["process"].as_str().unwrap_or("?"),
                 x["state"].as_str().unwrap_or("?"),
                 match x["command_age_ticks"].as_u64() {
@@ -286,14 +286,13 @@ pub fn format_status(v: &Value) -> String {
     if let Some(l) = v["links"].as_array() {
         for x in l {
             out.push_str(&format!(
-                "  {}→{:<5} {:<12} {:<7} {}\n",
-                x["from"],
-                x["to"],
+                "  {:<7} {:<12} {:<7} {}\n",
+                format!("{}→{}", x["from"], x["to"]),
                 match x["age_ticks"].as_u64() {
                     Some(t) => t.to_string(),
                     None => "none yet".into(),
                 },
-                x["silent"],
+                x["silent"].to_string(),
                 x["reported_tick"],
             ));
         }
