@@ -295,15 +295,21 @@ fn ready_msg(p: &Ports, i: usize) -> StatusMsg {
     s
 }
 
+/// The world sample being worked on, held and read in place in shared
+/// memory (no 8 KB copy per tick; the plant writes only the used entries).
+type WorldSample = iceoryx2::sample::Sample<ipc::Service, WorldMsg, ()>;
+
 /// Newest world sample, if any (older ones are dropped: realtime lag).
-fn newest_world(p: &Ports, buf: &mut WorldMsg) -> Result<bool> {
+/// Replacing the held sample releases the older one (at most two are
+/// borrowed at a time, iceoryx2's default limit).
+fn newest_world(p: &Ports, held: &mut Option<WorldSample>) -> Result<bool> {
     let mut got = false;
     while let Some(s) = p
         .world
         .receive()
         .map_err(|e| port_err("world receive", e))?
     {
-        *buf = *s;
+        *held = Some(s);
         got = true;
     }
     Ok(got)
@@ -397,7 +403,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let degree = ports.neighbours.len();
 
     // ---- connect, announce, wait for tick 0 -----------------------------------
-    let mut world = WorldMsg::default();
+    let mut held: Option<WorldSample> = None;
     let mut announced = false;
     let mut last_ready: Option<Instant> = None;
     let mut backoff = Backoff::new(WaitPolicy::SETUP);
@@ -405,7 +411,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     loop {
         // A restarted agent joins a running realtime swarm: the plant
         // accepts it on its READY, so announce before taking a world.
-        if (!cfg.restart || last_ready.is_some()) && newest_world(&ports, &mut world)? {
+        if (!cfg.restart || last_ready.is_some()) && newest_world(&ports, &mut held)? {
             break;
         }
         if stop_received(&ports)? {
@@ -461,14 +467,18 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut cut_off = false;
     let mut estimate_errors = 0u64;
     let mut last_status = Instant::now();
-    let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(world.obstacles().len());
+    let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(ipc_types::MAX_OBSTACLES);
     let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
     let mut leader_latest: Option<LeaderMsg> = None;
     let mut delay_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut ticks = 0u64;
+    let mut schedule = ipc_types::wait::TickSchedule::new(tick_len);
     let mut last_tick: Option<u64> = None;
     let exit = 'ticks: loop {
+        let Some(world) = held.as_deref() else {
+            bail!("no world sample held");
+        };
         let k = world.tick;
         if last_tick.is_some_and(|l| k <= l) {
             bail!("world tick {k} after tick {last_tick:?}");
@@ -707,16 +717,24 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         // Wait for the next world. Realtime: sleep until shortly before
         // it is due (one tick after this one arrived), then poll, then
         // block on the plant's wake-up event.
+        // The wake-up is keyed to the plant's schedule (world k+1 due at
+        // t0 + (k+1)·dt, estimated from the publish stamps), not to when
+        // this agent happened to get world k.
         if cfg.mode == Mode::Realtime {
-            let due = started + tick_len;
-            let now = Instant::now();
-            if due > now + REALTIME_WAKE_AHEAD {
-                std::thread::sleep(due - now - REALTIME_WAKE_AHEAD);
+            schedule.observe(k, world.published_ns);
+            let wake_ns = schedule
+                .due_ns(k + 1)
+                .map(|d| d.saturating_sub(REALTIME_WAKE_AHEAD.as_nanos() as u64));
+            if let Some(w) = wake_ns {
+                // Never sleep past a full tick from now (a bad stamp must
+                // not make the agent miss ticks).
+                let cap = ipc_types::wait::monotonic_ns() + tick_len.as_nanos() as u64;
+                ipc_types::wait::sleep_until_monotonic_ns(w.min(cap));
             }
         }
         let mut backoff = Backoff::new(policy);
         loop {
-            if newest_world(&ports, &mut world)? {
+            if newest_world(&ports, &mut held)? {
                 break;
             }
             if backoff.polls() % 16 == 15 && stop_received(&ports)? {
@@ -753,6 +771,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
             }
         },
     });
+    drop(held);
     drop(ports);
     drop(node);
     Ok(exit)

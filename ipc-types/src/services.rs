@@ -224,6 +224,51 @@ pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcErr
     }
 }
 
+/// Publish `msg` on the world service writing only what readers use: the
+/// header and the first `n_followers` / `n_obstacles` entries (at 4
+/// followers and a few obstacles a few hundred bytes instead of the whole
+/// 8 KB fixed-capacity struct, so only those cache lines travel to the
+/// agents' cores). Returns the error text of a failed loan/send.
+///
+/// The entries past the counts keep whatever an earlier sample left in that
+/// shared-memory chunk (zero for a fresh one): readers must use
+/// [`WorldMsg::followers`] / [`WorldMsg::obstacles`], which every reader in
+/// this workspace does.
+pub fn send_world(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, WorldMsg, ()>,
+    msg: &WorldMsg,
+) -> Result<(), String> {
+    let mut sample = publisher.loan_uninit().map_err(|e| format!("{e:?}"))?;
+    let dst = sample.payload_mut().as_mut_ptr();
+    let nf = (msg.n_followers as usize).min(MAX_FOLLOWERS);
+    let no = (msg.n_obstacles as usize).min(MAX_OBSTACLES);
+    // SAFETY: `dst` points to one writable, suitably aligned `WorldMsg` in
+    // the publisher's data segment; only in-bounds fields are written.
+    // `assume_init` is sound because that memory is POSIX shared memory,
+    // never uninitialised at the byte level (zero-filled on creation, or a
+    // previous sample), and `WorldMsg` is plain data (integers and f64) for
+    // which every bit pattern is a valid value.
+    unsafe {
+        std::ptr::addr_of_mut!((*dst).tick).write(msg.tick);
+        std::ptr::addr_of_mut!((*dst).t).write(msg.t);
+        std::ptr::addr_of_mut!((*dst).published_ns).write(msg.published_ns);
+        std::ptr::addr_of_mut!((*dst).n_followers).write(msg.n_followers);
+        std::ptr::addr_of_mut!((*dst).n_obstacles).write(msg.n_obstacles);
+        std::ptr::copy_nonoverlapping(
+            msg.followers.as_ptr(),
+            std::ptr::addr_of_mut!((*dst).followers).cast::<BodyState>(),
+            nf,
+        );
+        std::ptr::copy_nonoverlapping(
+            msg.obstacles.as_ptr(),
+            std::ptr::addr_of_mut!((*dst).obstacles).cast::<ObstacleMsg>(),
+            no,
+        );
+        sample.assume_init().send().map_err(|e| format!("{e:?}"))?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -130,6 +130,61 @@ pub fn sleep_until(deadline: Instant, spin: Duration) {
     }
 }
 
+/// Sleep until CLOCK_MONOTONIC reaches `deadline_ns` (an absolute
+/// `clock_nanosleep`, so a late wake-up of one tick does not shift the
+/// next). Returns at once for a past deadline.
+pub fn sleep_until_monotonic_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+    // EINTR (a signal) just ends the sleep early: the caller polls anyway.
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        );
+    }
+}
+
+/// The plant's realtime schedule as seen by an agent: world k is due at
+/// t0 + k·dt (CLOCK_MONOTONIC). Estimated from the worlds' publish stamps
+/// as t0 ≈ min_k (published_ns_k − k·dt): a stamp is never earlier than its
+/// deadline, so the minimum converges to the plant's schedule plus its
+/// smallest lateness, and a late world (or a late wake-up of the agent)
+/// does not move the next wake-up.
+#[derive(Debug, Clone, Copy)]
+pub struct TickSchedule {
+    dt_ns: u64,
+    t0_ns: Option<u64>,
+}
+
+impl TickSchedule {
+    pub fn new(dt: Duration) -> Self {
+        Self {
+            dt_ns: dt.as_nanos().max(1) as u64,
+            t0_ns: None,
+        }
+    }
+
+    /// Take in world `tick`, published at `published_ns`.
+    pub fn observe(&mut self, tick: u64, published_ns: u64) {
+        let Some(t0) = published_ns.checked_sub(tick.saturating_mul(self.dt_ns)) else {
+            return;
+        };
+        self.t0_ns = Some(self.t0_ns.map_or(t0, |old| old.min(t0)));
+    }
+
+    /// When world `tick` is due (None before any observation).
+    pub fn due_ns(&self, tick: u64) -> Option<u64> {
+        self.t0_ns
+            .map(|t0| t0.saturating_add(tick.saturating_mul(self.dt_ns)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,7 +210,22 @@ mod tests {
     }
 
     #[test]
+    fn tick_schedule_keeps_the_earliest_anchor() {
+        let mut s = TickSchedule::new(Duration::from_millis(1));
+        assert_eq!(s.due_ns(1), None);
+        // World 10 late by 300 µs, world 11 late by 50 µs, world 12 late by 900 µs.
+        s.observe(10, 10_000_000 + 5_000_000 + 300_000);
+        s.observe(11, 11_000_000 + 5_000_000 + 50_000);
+        s.observe(12, 12_000_000 + 5_000_000 + 900_000);
+        assert_eq!(s.due_ns(13), Some(13_000_000 + 5_000_000 + 50_000));
+        // A stamp before k·dt cannot anchor (would underflow).
+        s.observe(u64::MAX / 2, 3);
+        assert_eq!(s.due_ns(0), Some(5_050_000));
+    }
+
+    #[test]
     fn sleep_until_a_past_deadline_returns() {
+        sleep_until_monotonic_ns(0);
         sleep_until(Instant::now(), Duration::from_micros(100));
     }
 }

@@ -67,7 +67,11 @@ pub struct MultiOptions {
     /// An extra stop flag (e.g. the CLI's own signal flag); SIGINT/SIGTERM
     /// are caught by [`run`] itself as well.
     pub stop: Option<Arc<AtomicBool>>,
-    /// Pin each process to a CPU (plant on 0, agents spread over the rest).
+    /// Pin each process to a CPU (plant on 0, agent i on CPU (i+1) mod
+    /// cpus). Default: on in lockstep (the processes hand the cores to
+    /// each other with `sched_yield`; fixed places avoid migrations and
+    /// measured ~10 % faster ticks), off in realtime; the environment
+    /// variable `SAFESWARM_PIN_CPUS=0` / `=1` overrides the default.
     pub pin_cpus: bool,
     /// Realtime mode: SCHED_FIFO priority of the plant and the agents
     /// (default 10; `None` = normal scheduling). Ignored in lockstep.
@@ -82,7 +86,11 @@ impl MultiOptions {
             bin_dir: None,
             progress: None,
             stop: None,
-            pin_cpus: false,
+            pin_cpus: match std::env::var("SAFESWARM_PIN_CPUS").as_deref() {
+                Ok("0") | Ok("false") | Ok("no") => false,
+                Ok("1") | Ok("true") | Ok("yes") => true,
+                _ => mode == Mode::Lockstep,
+            },
             rt_priority: Some(10),
         }
     }

@@ -47,8 +47,7 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     let out = tempfile::tempdir().expect("temp dir");
     let mut child = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
         .args([
-            "bench", "--agents", "1,2", "--ticks", "500", "--modes", "lockstep", "--quiet",
-            "--out",
+            "bench", "--agents", "1,2", "--ticks", "500", "--modes", "lockstep", "--quiet", "--out",
         ])
         .arg(out.path())
         .stdout(Stdio::null())

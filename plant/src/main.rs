@@ -841,10 +841,9 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
     world_msg(world, msg);
     let t = Instant::now();
     msg.published_ns = wait::monotonic_ns();
-    ports
-        .world
-        .send_copy(*msg)
-        .map_err(|e| port_err("world send", e))?;
+    // Only the used entries of the fixed-capacity arrays are written.
+    services::send_world(&ports.world, msg)
+        .map_err(|e| anyhow::anyhow!("iceoryx2 world send: {e}"))?;
     Ok(t)
 }
 
@@ -1397,7 +1396,12 @@ fn realtime(
 
         // Collect until the next deadline: poll while commands of tick k are
         // outstanding (briefly yielding, then short naps), sleep otherwise.
-        let next = deadline + dt;
+        // A tick the plant itself published late (an overrun: on this VM
+        // class a sleeping vCPU is sometimes woken milliseconds late) still
+        // gives the agents half a tick to answer, so that the plant's own
+        // lateness is counted as an overrun, not as missed agent deadlines;
+        // the schedule stays absolute, the following ticks catch up.
+        let next = (deadline + dt).max(Instant::now() + dt / 2);
         let mut backoff = Backoff::new(WaitPolicy {
             spin_for: Duration::from_micros(150),
             nap: Duration::from_micros(40),

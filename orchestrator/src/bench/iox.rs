@@ -107,8 +107,8 @@ fn command_wake_svc(node: &Node<ipc::Service>, run_id: &str) -> Result<services:
     }
 }
 
-/// The newest world: copied out of shared memory (as agent/src/main.rs
-/// does), or read in place from the held sample (`iox_in_place`).
+/// The newest world: read in place from the held sample (`iox_in_place`,
+/// the default, as agent/src/main.rs does), or copied out of shared memory.
 struct WorldIn {
     copy: WorldMsg,
     sample: Option<Sample<ipc::Service, WorldMsg, ()>>,
@@ -268,7 +268,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             .send_copy(proto::leader(k, dt))
             .map_err(|x| e("leader send", x))?;
         let t_pub = now_ns();
-        world.send_copy(msg).map_err(|x| e("world send", x))?;
+        services::send_world(&world, &msg).map_err(|x| e("world send", x))?;
         tracks.publish(k, t_pub);
         if let Some(w) = &wake {
             let _ = w.notify();

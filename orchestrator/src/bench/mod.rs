@@ -34,8 +34,10 @@
 //! `SAFESWARM_BENCH_REALTIME_TICKS` (5000), `SAFESWARM_BENCH_WARMUP` (1000),
 //! `SAFESWARM_BENCH_PIN` (`spread`: plant on CPU 0, agent i on CPU (i+1) mod
 //! cpus, the runtime's `pin_cpus` placement, for every transport alike;
-//! `none`; `one`), `SAFESWARM_BENCH_IN_PLACE` (`1`: iceoryx2 agents read the
-//! world in place instead of copying it out as `agent/src/main.rs` does).
+//! `none`; `one`), `SAFESWARM_BENCH_IN_PLACE` (default `1`: iceoryx2 agents
+//! read the world in place from the held sample, as `agent/src/main.rs`
+//! does; `0`: copy it out first). The plant writes only the used entries of
+//! the world ([`ipc_types::services::send_world`], as `plant/src/main.rs`).
 
 mod common;
 mod inproc;
@@ -108,7 +110,7 @@ impl Default for BenchExtras {
             realtime_ticks: 5000,
             warmup: 1000,
             pin: Pin::Spread,
-            iox_in_place: false,
+            iox_in_place: true,
         }
     }
 }
