@@ -18,7 +18,8 @@ use scenario::Scenario;
 
 static FONT: Once = Once::new();
 
-fn register_font() {
+/// Register the compiled-in DejaVu Sans as plotters' "sans-serif" (once).
+pub(crate) fn register_font() {
     FONT.call_once(|| {
         // The bytes are a valid TrueType font shipped in the repository; a
         // failure here would only mean text-less figures, so it is ignored.

@@ -1,7 +1,6 @@
 //! bench.json, bench.md and bench.png.
 
 use std::path::Path;
-use std::sync::Once;
 
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
@@ -353,18 +352,7 @@ pub fn write_all(dir: &Path, doc: &Document) -> Result<String> {
     Ok(md)
 }
 
-static FONT: Once = Once::new();
-
-fn register_font() {
-    FONT.call_once(|| {
-        // A TrueType font shipped in the repository (as in figures.rs).
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            include_bytes!("../../../assets/DejaVuSans.ttf"),
-        );
-    });
-}
+use crate::figures::register_font;
 
 fn colour(t: Transport) -> RGBColor {
     match t {
