@@ -29,6 +29,29 @@ fn obstacles(sc: &scenario::Scenario) -> Vec<ObstacleView> {
         .collect()
 }
 
+/// Criterion reports means and medians; the tail matters for a 1 kHz loop.
+/// Time `n` single calls (each on a fresh clone, cloning not timed) and
+/// print p50/p90/p99/p99.9/max.
+fn tail_latency<T>(name: &str, n: usize, fresh: impl Fn() -> T, mut call: impl FnMut(&mut T)) {
+    let mut ns: Vec<u64> = Vec::with_capacity(n);
+    for _ in 0..n {
+        let mut x = fresh();
+        let t0 = std::time::Instant::now();
+        call(&mut x);
+        ns.push(t0.elapsed().as_nanos() as u64);
+    }
+    ns.sort_unstable();
+    let q = |f: f64| ns[((n as f64 - 1.0) * f).round() as usize] as f64 / 1000.0;
+    println!(
+        "{name:<32} tail over {n} calls: p50 {:.2} µs  p90 {:.2}  p99 {:.2}  p99.9 {:.2}  max {:.2}",
+        q(0.5),
+        q(0.9),
+        q(0.99),
+        q(0.999),
+        q(1.0)
+    );
+}
+
 fn bench(c: &mut Criterion) {
     let sc = paper_scenario();
     let obs = obstacles(&sc);
@@ -67,6 +90,7 @@ fn bench(c: &mut Criterion) {
     };
     let mut warm = Controller::new(&sc, 0);
     warm.step(&far(0));
+    let warm_far = warm.clone();
     let out = warm.clone().step(&far(1));
     assert_eq!(
         out.qp.status,
@@ -126,6 +150,22 @@ fn bench(c: &mut Criterion) {
             BatchSize::SmallInput,
         )
     });
+    tail_latency(
+        "control_step/active_barrier",
+        20_000,
+        || warm.clone(),
+        |ctrl| {
+            black_box(ctrl.step(black_box(&near(1))));
+        },
+    );
+    tail_latency(
+        "control_step/no_barrier",
+        20_000,
+        || warm_far.clone(),
+        |ctrl| {
+            black_box(ctrl.step(black_box(&far(1))));
+        },
+    );
 
     // (c) the bare QP of case (b): 12 rows (6 obstacles), u_n from (b).
     let gamma = V3::from(sc.followers[0].gamma_diag());
