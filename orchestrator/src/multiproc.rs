@@ -68,10 +68,10 @@ pub struct MultiOptions {
     /// are caught by [`run`] itself as well.
     pub stop: Option<Arc<AtomicBool>>,
     /// Pin each process to a CPU (plant on 0, agent i on CPU (i+1) mod
-    /// cpus). Default: on in lockstep (the processes hand the cores to
-    /// each other with `sched_yield`; fixed places avoid migrations and
-    /// measured ~10 % faster ticks), off in realtime; the environment
-    /// variable `SAFESWARM_PIN_CPUS=0` / `=1` overrides the default.
+    /// cpus). Default: off. On a quiet machine pinning made lockstep ticks
+    /// ~10 % faster; on a loaded one (a compiler on one core) the paper run
+    /// took 272 s instead of 6 s, because pinned yield-polling processes
+    /// cannot move to the free core. `SAFESWARM_PIN_CPUS=1` turns it on.
     pub pin_cpus: bool,
     /// Realtime mode: SCHED_FIFO priority of the plant and the agents
     /// (default 10; `None` = normal scheduling). Ignored in lockstep.
@@ -89,7 +89,7 @@ impl MultiOptions {
             pin_cpus: match std::env::var("SAFESWARM_PIN_CPUS").as_deref() {
                 Ok("0") | Ok("false") | Ok("no") => false,
                 Ok("1") | Ok("true") | Ok("yes") => true,
-                _ => mode == Mode::Lockstep,
+                _ => false,
             },
             rt_priority: Some(10),
         }
