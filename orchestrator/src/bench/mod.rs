@@ -28,15 +28,14 @@
 //! Warm-up ticks are excluded. Each iceoryx2 measurement has its own
 //! prefix/root ([`ipc_types::RunIds`]), removed afterwards and checked.
 //!
-//! Options beyond the CLI's (environment variables, read by [`run`]):
-//! `SAFESWARM_BENCH_MODES` (`lockstep,realtime`), `SAFESWARM_BENCH_TRANSPORTS`
-//! (`iceoryx2,iceoryx2-event,uds,in-process`), `SAFESWARM_BENCH_REPEAT` (1),
-//! `SAFESWARM_BENCH_REALTIME_TICKS` (5000), `SAFESWARM_BENCH_WARMUP` (1000),
-//! `SAFESWARM_BENCH_PIN` (`spread`: plant on CPU 0, agent i on CPU (i+1) mod
-//! cpus, the runtime's `pin_cpus` placement, for every transport alike;
-//! `none`; `one`), `SAFESWARM_BENCH_IN_PLACE` (default `1`: iceoryx2 agents
-//! read the world in place from the held sample, as `agent/src/main.rs`
-//! does; `0`: copy it out first). The plant writes only the used entries of
+//! The CLI sets modes, transports, repeat, realtime ticks and pinning
+//! (`orchestrator bench --help`); `--pin spread` (default) puts the plant on
+//! CPU 0 and agent i on CPU (i+1) mod cpus, for every transport alike. Two
+//! settings are environment variables only (read by [`run`] and
+//! [`BenchExtras::from_env`]): `SAFESWARM_BENCH_WARMUP` (1000 ticks) and
+//! `SAFESWARM_BENCH_IN_PLACE` (default `1`: iceoryx2 agents read the world in
+//! place from the held sample, as `agent/src/main.rs` does; `0`: copy it out
+//! first). The plant writes only the used entries of
 //! the world ([`ipc_types::services::send_world`], as `plant/src/main.rs`).
 
 mod common;
