@@ -278,7 +278,7 @@ fn swarm32_toml_loads() {
     let s = parse(SWARM32, "swarm32.toml").expect("swarm32.toml must load");
     assert_eq!(s.n_followers(), 32);
     assert_eq!(s.decimation, 100);
-    assert_eq!(s.duration, 30.0);
+    assert_eq!(s.duration, 60.0);
     assert!((2..=3).contains(&s.obstacles.len()));
     // Offsets: an 8 x 4 grid with 4 m spacing, all distinct.
     for (k, f) in s.followers.iter().enumerate() {
