@@ -444,6 +444,8 @@ pub fn corrupt_output(
             (Some(nan), k, nan, nan)
         }
         Corruption::OutOfBounds => (Some(u_max * 10.0), k, out.chi, out.zeta),
-        Corruption::OutOfOrder => (None, k.saturating_sub(100), out.chi, out.zeta),
+        // A replay from the start of the run: older than anything accepted,
+        // so every receiver rejects it for as long as the fault lasts.
+        Corruption::OutOfOrder => (None, 0, out.chi, out.zeta),
     }
 }

@@ -20,7 +20,7 @@
 //! Faults, as in the in-process reference:
 //! - a scripted `corrupt` fault of this follower: for ticks in [start, end)
 //!   the agent sends what [`agent::corrupt_output`] makes of its output
-//!   (NaN, a command 10× outside U, or messages stamped 100 ticks old);
+//!   (NaN, a command 10× outside U, or messages stamped tick 0);
 //! - link faults act in the [`agent::inbox::Inbox`]: the scenario's from the
 //!   start, live ones (`<run>/faults`, published by the plant before the
 //!   world of their first tick) when they arrive;

@@ -337,7 +337,7 @@ pub enum Corruption {
     NonFinite,
     /// A command far outside the input box U.
     OutOfBounds,
-    /// Messages stamped with an old tick.
+    /// Messages stamped with tick 0 (a replay from the past).
     OutOfOrder,
 }
 
