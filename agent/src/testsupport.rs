@@ -1,4 +1,5 @@
-//! Test helpers: a seeded LCG and a tiny in-test simulator of (3) (RK4, no IPC).
+//! Test helpers: a seeded LCG and the pieces of an in-test simulator of (3)
+//! (the plant library's own leader, obstacles, disturbance and RK4; no IPC).
 
 pub use crate::fixtures::paper_scenario;
 use crate::V3;
@@ -32,73 +33,24 @@ impl Lcg {
     }
 }
 
-/// Leader (p0, v0, a0) at t (helix and constant velocity only).
+// The in-test simulators use the plant library itself (a dev-dependency):
+// the controller is tested against the same model the runtime integrates.
+
+/// Leader (p0, v0, a0) at t.
 pub fn leader_state(l: &Leader, t: f64) -> (V3, V3, V3) {
-    match l {
-        Leader::Helix {
-            center,
-            radius,
-            omega,
-            phase,
-            z0,
-            climb_rate,
-        } => {
-            let th = omega * t + phase;
-            (
-                V3::new(
-                    center[0] + radius * th.cos(),
-                    center[1] + radius * th.sin(),
-                    z0 + climb_rate * t,
-                ),
-                V3::new(
-                    -radius * omega * th.sin(),
-                    radius * omega * th.cos(),
-                    *climb_rate,
-                ),
-                V3::new(
-                    -radius * omega * omega * th.cos(),
-                    -radius * omega * omega * th.sin(),
-                    0.0,
-                ),
-            )
-        }
-        Leader::ConstantVelocity { p0, velocity } => {
-            let v = V3::from(*velocity);
-            (V3::from(*p0) + v * t, v, V3::zeros())
-        }
-        Leader::Waypoints { .. } => unimplemented!("not needed in agent tests"),
-    }
+    let s = plant::leader::leader_state(l, t);
+    (s.p, s.v, s.a)
 }
 
 /// Obstacle centre, velocity and acceleration at t.
 pub fn obstacle_state(o: &Obstacle, t: f64) -> (V3, V3, V3) {
-    let mut p = V3::zeros();
-    let mut v = V3::zeros();
-    let mut a = V3::zeros();
-    for ax in 0..3 {
-        for (k, c) in o.position[ax].iter().enumerate() {
-            let kf = k as f64;
-            p[ax] += c * t.powi(k as i32);
-            if k >= 1 {
-                v[ax] += kf * c * t.powi(k as i32 - 1);
-            }
-            if k >= 2 {
-                a[ax] += kf * (kf - 1.0) * c * t.powi(k as i32 - 2);
-            }
-        }
-    }
-    (p, v, a)
+    let s = plant::obstacles::obstacle_state(o, t);
+    (s.p, s.v, s.a)
 }
 
 /// Θ_i(t) for follower `index` (0-based; the scenario's i is 1-based).
 pub fn disturbance(d: &Disturbance, index: usize, t: f64) -> V3 {
-    let i = (index + 1) as f64;
-    let mut th = V3::zeros();
-    for term in &d.terms {
-        th[term.axis] +=
-            term.amplitude * (term.omega * t + term.phase + term.follower_phase * i).sin();
-    }
-    th
+    plant::disturbance::theta(d, index, t)
 }
 
 /// One RK4 step of (3) over [t, t+dt] with u held constant and Θ = theta(t).
@@ -111,17 +63,6 @@ pub fn rk4_step(
     dt: f64,
     theta: &dyn Fn(f64) -> V3,
 ) -> (V3, V3) {
-    let f = |tt: f64, v: V3| gamma.component_mul(&v) + u + theta(tt);
-    let k1p = v;
-    let k1v = f(t, v);
-    let k2p = v + 0.5 * dt * k1v;
-    let k2v = f(t + 0.5 * dt, v + 0.5 * dt * k1v);
-    let k3p = v + 0.5 * dt * k2v;
-    let k3v = f(t + 0.5 * dt, v + 0.5 * dt * k2v);
-    let k4p = v + dt * k3v;
-    let k4v = f(t + dt, v + dt * k3v);
-    (
-        p + dt / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p),
-        v + dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v),
-    )
+    let s = plant::dynamics::rk4_step(&plant::FollowerState { p, v }, &gamma, &u, t, dt, theta);
+    (s.p, s.v)
 }
