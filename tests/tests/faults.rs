@@ -354,11 +354,7 @@ fn a_user_kill_9_during_a_realtime_run_is_a_reported_loss() {
         &d.path().join("rt"),
         &["--mode", "realtime", "--duration", "3"],
     );
-    assert!(
-        o.wait_for_children(4, Duration::from_secs(20)),
-        "children:\n{}",
-        o.output()
-    );
+    o.expect_children(4);
     let run = o.out.clone();
     assert!(
         wait_until(Duration::from_secs(10), || status_json(&run)
@@ -417,11 +413,7 @@ fn live_stall_and_status_against_a_running_realtime_run() {
         &d.path().join("live"),
         &["--mode", "realtime", "--duration", "3"],
     );
-    assert!(
-        o.wait_for_children(4, Duration::from_secs(20)),
-        "children:\n{}",
-        o.output()
-    );
+    o.expect_children(4);
     let run = o.out.clone();
     let mut st = None;
     assert!(

@@ -275,11 +275,7 @@ fn ctrl_c_stops_every_process_and_marks_partial_results() {
     let _g = serial();
     let d = tmp();
     let mut o = Orch::up(&paper(), &d.path().join("run"), &["--mode", "lockstep"]);
-    assert!(
-        o.wait_for_children(4, Duration::from_secs(20)),
-        "children did not start:\n{}",
-        o.output()
-    );
+    o.expect_children(4);
     std::thread::sleep(Duration::from_millis(800));
     let kids = o.note_children();
     o.signal(libc::SIGINT);
@@ -307,11 +303,7 @@ fn a_killed_orchestrator_takes_its_children_down_and_the_next_run_cleans_up() {
     let _g = serial();
     let d = tmp();
     let mut o = Orch::up(&paper(), &d.path().join("run"), &["--mode", "lockstep"]);
-    assert!(
-        o.wait_for_children(4, Duration::from_secs(20)),
-        "children did not start:\n{}",
-        o.output()
-    );
+    o.expect_children(4);
     std::thread::sleep(Duration::from_millis(500));
     let kids = o.note_children();
     assert_eq!(kids.len(), 5, "children {kids:?}");
@@ -355,11 +347,7 @@ fn a_crashed_agent_is_a_fault_not_a_run_failure() {
         &d.path().join("run"),
         &["--mode", "lockstep", "--duration", "20"],
     );
-    assert!(
-        o.wait_for_children(4, Duration::from_secs(20)),
-        "children did not start:\n{}",
-        o.output()
-    );
+    o.expect_children(4);
     std::thread::sleep(Duration::from_millis(300));
     let kids = o.note_children();
     let victim = *kids

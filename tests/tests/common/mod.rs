@@ -207,6 +207,16 @@ impl Orch {
         ok
     }
 
+    /// [`Orch::wait_for_children`] with the 20 s limit of every test; panics
+    /// with the orchestrator's output when they do not all start.
+    pub fn expect_children(&mut self, n: usize) {
+        assert!(
+            self.wait_for_children(n, Duration::from_secs(20)),
+            "children did not start:\n{}",
+            self.output()
+        );
+    }
+
     pub fn signal(&self, sig: i32) {
         if self.status.is_none() {
             // SAFETY: our own unreaped child.
