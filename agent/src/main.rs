@@ -140,7 +140,7 @@ struct Ports {
 
 fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result<Ports> {
     let sc = &cfg.scenario;
-    let names = ServiceNames::new(&cfg.run.run_id);
+    let names = ServiceNames::new(&cfg.run.run_id, sc.n_followers());
     let me = agent_node_name(i);
     let port = PortName::new(&me).map_err(|e| port_err("port name", e))?;
     let mut subscribed = Vec::new();

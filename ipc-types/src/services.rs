@@ -15,8 +15,11 @@
 //! | `safeswarm/R/wake` | event | plant → every agent (realtime wake-up) |
 //!
 //! Indices `<i>` are 0-based follower indices. Every service is sized for
-//! [`MAX_FOLLOWERS`] followers (iceoryx2's defaults are 8 subscribers, 2
-//! publishers, 20 nodes).
+//! the run's number of followers ([`ServiceNames::new`]) plus a few spare
+//! ports (iceoryx2's defaults are 8 subscribers, 2 publishers, 20 nodes):
+//! a publisher walks every subscriber slot of its service on each send, so
+//! slots for 64 followers in a 16-follower run cost ~0.25 µs per estimate
+//! sent (measured with `orchestrator bench`).
 
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -37,17 +40,27 @@ pub type Event = EventFactory<ipc::Service>;
 /// Room for monitoring tools on top of the followers and the plant.
 const SPARE_PORTS: usize = 8;
 
-/// The service names of one run.
+/// The service names of one run, and the number of followers every
+/// service is sized for.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
     base: String,
+    followers: usize,
 }
 
 impl ServiceNames {
-    pub fn new(run_id: &str) -> Self {
+    /// Every process of a run must pass the same `followers` (a service is
+    /// opened with the sizing it was created with); clamped to
+    /// 1..=[`MAX_FOLLOWERS`].
+    pub fn new(run_id: &str, followers: usize) -> Self {
         Self {
             base: format!("safeswarm/{run_id}"),
+            followers: followers.clamp(1, MAX_FOLLOWERS),
         }
+    }
+    /// The number of followers the services are sized for.
+    pub fn followers(&self) -> usize {
+        self.followers
     }
     pub fn world(&self) -> String {
         format!("{}/world", self.base)
@@ -83,26 +96,32 @@ struct Sizing {
     buffer: usize,
 }
 
-/// One producer, read by up to every follower (world, leader, control,
-/// estimates). A small buffer with safe overflow: a reader that lags behind
-/// (realtime) loses the oldest samples, never blocks the writer.
-const FAN_OUT: Sizing = Sizing {
-    publishers: 2,
-    subscribers: MAX_FOLLOWERS + SPARE_PORTS,
-    buffer: 8,
-};
-/// One agent → the plant.
-const POINT_TO_POINT: Sizing = Sizing {
-    publishers: 2,
-    subscribers: 2 + SPARE_PORTS,
-    buffer: 8,
-};
-/// Every agent → the plant.
-const FAN_IN: Sizing = Sizing {
-    publishers: MAX_FOLLOWERS + SPARE_PORTS,
-    subscribers: 2 + SPARE_PORTS,
-    buffer: MAX_FOLLOWERS * 2,
-};
+impl Sizing {
+    /// One producer, read by up to every follower (world, leader, control,
+    /// estimates). A small buffer with safe overflow: a reader that lags
+    /// behind (realtime) loses the oldest samples, never blocks the writer.
+    fn fan_out(followers: usize) -> Self {
+        Sizing {
+            publishers: 2,
+            subscribers: followers + SPARE_PORTS,
+            buffer: 8,
+        }
+    }
+    /// One agent → the plant.
+    const POINT_TO_POINT: Sizing = Sizing {
+        publishers: 2,
+        subscribers: 2 + SPARE_PORTS,
+        buffer: 8,
+    };
+    /// Every agent → the plant.
+    fn fan_in(followers: usize) -> Self {
+        Sizing {
+            publishers: followers + SPARE_PORTS,
+            subscribers: 2 + SPARE_PORTS,
+            buffer: (followers * 2).max(8),
+        }
+    }
+}
 
 fn service_name(name: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(name).map_err(|e| IpcError::Name {
@@ -150,11 +169,11 @@ fn pub_sub<T: Debug + ZeroCopySend>(
 
 /// `<run>/world`.
 pub fn world(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<WorldMsg>, IpcError> {
-    pub_sub(node, &n.world(), FAN_OUT)
+    pub_sub(node, &n.world(), Sizing::fan_out(n.followers))
 }
 /// `<run>/leader`.
 pub fn leader(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<LeaderMsg>, IpcError> {
-    pub_sub(node, &n.leader(), FAN_OUT)
+    pub_sub(node, &n.leader(), Sizing::fan_out(n.followers))
 }
 /// `<run>/estimate/<i>`.
 pub fn estimate(
@@ -162,7 +181,7 @@ pub fn estimate(
     n: &ServiceNames,
     i: usize,
 ) -> Result<PubSub<EstimateMsg>, IpcError> {
-    pub_sub(node, &n.estimate(i), FAN_OUT)
+    pub_sub(node, &n.estimate(i), Sizing::fan_out(n.followers))
 }
 /// `<run>/command/<i>`.
 pub fn command(
@@ -170,18 +189,18 @@ pub fn command(
     n: &ServiceNames,
     i: usize,
 ) -> Result<PubSub<CommandMsg>, IpcError> {
-    pub_sub(node, &n.command(i), POINT_TO_POINT)
+    pub_sub(node, &n.command(i), Sizing::POINT_TO_POINT)
 }
 /// `<run>/status`.
 pub fn status(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<StatusMsg>, IpcError> {
-    pub_sub(node, &n.status(), FAN_IN)
+    pub_sub(node, &n.status(), Sizing::fan_in(n.followers))
 }
 /// `<run>/control`.
 pub fn control(
     node: &Node<ipc::Service>,
     n: &ServiceNames,
 ) -> Result<PubSub<ControlMsg>, IpcError> {
-    pub_sub(node, &n.control(), FAN_OUT)
+    pub_sub(node, &n.control(), Sizing::fan_out(n.followers))
 }
 /// `<run>/faults`: live link faults, plant → every agent. A deep buffer:
 /// one message per affected link, all sent between two ticks.
@@ -194,7 +213,7 @@ pub fn faults(
         &n.faults(),
         Sizing {
             buffer: MAX_FOLLOWERS,
-            ..FAN_OUT
+            ..Sizing::fan_out(n.followers)
         },
     )
 }
@@ -207,9 +226,9 @@ pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcErr
         let r = node
             .service_builder(&sn)
             .event()
-            .max_listeners(MAX_FOLLOWERS + SPARE_PORTS)
+            .max_listeners(n.followers + SPARE_PORTS)
             .max_notifiers(2 + SPARE_PORTS)
-            .max_nodes(MAX_FOLLOWERS + 2 * SPARE_PORTS)
+            .max_nodes(n.followers + 2 * SPARE_PORTS)
             .open_or_create();
         match r {
             Ok(f) => return Ok(f),
@@ -224,49 +243,94 @@ pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcErr
     }
 }
 
-/// Publish `msg` on the world service writing only what readers use: the
-/// header and the first `n_followers` / `n_obstacles` entries (at 4
-/// followers and a few obstacles a few hundred bytes instead of the whole
-/// 8 KB fixed-capacity struct, so only those cache lines travel to the
-/// agents' cores). Returns the error text of a failed loan/send.
+type WorldSample =
+    iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, std::mem::MaybeUninit<WorldMsg>, ()>;
+
+/// The world publisher, with the next sample loaned ahead of time.
 ///
-/// The entries past the counts keep whatever an earlier sample left in that
-/// shared-memory chunk (zero for a fresh one): readers must use
-/// [`WorldMsg::followers`] / [`WorldMsg::obstacles`], which every reader in
-/// this workspace does.
-pub fn send_world(
-    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, WorldMsg, ()>,
-    msg: &WorldMsg,
-) -> Result<(), String> {
-    let mut sample = publisher.loan_uninit().map_err(|e| format!("{e:?}"))?;
-    let dst = sample.payload_mut().as_mut_ptr();
-    let nf = (msg.n_followers as usize).min(MAX_FOLLOWERS);
-    let no = (msg.n_obstacles as usize).min(MAX_OBSTACLES);
-    // SAFETY: `dst` points to one writable, suitably aligned `WorldMsg` in
-    // the publisher's data segment; only in-bounds fields are written.
-    // `assume_init` is sound because that memory is POSIX shared memory,
-    // never uninitialised at the byte level (zero-filled on creation, or a
-    // previous sample), and `WorldMsg` is plain data (integers and f64) for
-    // which every bit pattern is a valid value.
-    unsafe {
-        std::ptr::addr_of_mut!((*dst).tick).write(msg.tick);
-        std::ptr::addr_of_mut!((*dst).t).write(msg.t);
-        std::ptr::addr_of_mut!((*dst).published_ns).write(msg.published_ns);
-        std::ptr::addr_of_mut!((*dst).n_followers).write(msg.n_followers);
-        std::ptr::addr_of_mut!((*dst).n_obstacles).write(msg.n_obstacles);
-        std::ptr::copy_nonoverlapping(
-            msg.followers.as_ptr(),
-            std::ptr::addr_of_mut!((*dst).followers).cast::<BodyState>(),
-            nf,
-        );
-        std::ptr::copy_nonoverlapping(
-            msg.obstacles.as_ptr(),
-            std::ptr::addr_of_mut!((*dst).obstacles).cast::<ObstacleMsg>(),
-            no,
-        );
-        sample.assume_init().send().map_err(|e| format!("{e:?}"))?;
+/// Loaning a sample first reclaims the chunks the readers have returned: a
+/// walk over every subscriber's completion queue, one cross-core cache miss
+/// per agent (a few µs at 16 agents). [`WorldPublisher::prepare`] does that
+/// while the plant waits for commands anyway, so [`WorldPublisher::send`]
+/// only writes and delivers.
+pub struct WorldPublisher {
+    // Declared before `publisher`: a loaned sample is dropped first.
+    next: std::cell::Cell<Option<WorldSample>>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, WorldMsg, ()>,
+}
+
+impl WorldPublisher {
+    pub fn new(
+        publisher: iceoryx2::port::publisher::Publisher<ipc::Service, WorldMsg, ()>,
+    ) -> Self {
+        Self {
+            next: std::cell::Cell::new(None),
+            publisher,
+        }
     }
-    Ok(())
+
+    /// The iceoryx2 port (connection updates, introspection).
+    pub fn port(&self) -> &iceoryx2::port::publisher::Publisher<ipc::Service, WorldMsg, ()> {
+        &self.publisher
+    }
+
+    /// Loan the next sample now, if none is held. Returns the error text of
+    /// a failed loan.
+    pub fn prepare(&self) -> Result<(), String> {
+        let held = self.next.take();
+        let sample = match held {
+            Some(s) => s,
+            None => self.publisher.loan_uninit().map_err(|e| format!("{e:?}"))?,
+        };
+        self.next.set(Some(sample));
+        Ok(())
+    }
+
+    /// Publish `msg` writing only what readers use: the header and the first
+    /// `n_followers` / `n_obstacles` entries (at 4 followers and a few
+    /// obstacles a few hundred bytes instead of the whole 8 KB
+    /// fixed-capacity struct, so only those cache lines travel to the agents'
+    /// cores). Uses the prepared sample, else loans one. Returns the error
+    /// text of a failed loan/send.
+    ///
+    /// The entries past the counts keep whatever an earlier sample left in
+    /// that shared-memory chunk (zero for a fresh one): readers must use
+    /// [`WorldMsg::followers`] / [`WorldMsg::obstacles`], which every reader
+    /// in this workspace does.
+    pub fn send(&self, msg: &WorldMsg) -> Result<(), String> {
+        let mut sample = match self.next.take() {
+            Some(s) => s,
+            None => self.publisher.loan_uninit().map_err(|e| format!("{e:?}"))?,
+        };
+        let dst = sample.payload_mut().as_mut_ptr();
+        let nf = (msg.n_followers as usize).min(MAX_FOLLOWERS);
+        let no = (msg.n_obstacles as usize).min(MAX_OBSTACLES);
+        // SAFETY: `dst` points to one writable, suitably aligned `WorldMsg` in
+        // the publisher's data segment; only in-bounds fields are written.
+        // `assume_init` is sound because that memory is POSIX shared memory,
+        // never uninitialised at the byte level (zero-filled on creation, or a
+        // previous sample), and `WorldMsg` is plain data (integers and f64) for
+        // which every bit pattern is a valid value.
+        unsafe {
+            std::ptr::addr_of_mut!((*dst).tick).write(msg.tick);
+            std::ptr::addr_of_mut!((*dst).t).write(msg.t);
+            std::ptr::addr_of_mut!((*dst).published_ns).write(msg.published_ns);
+            std::ptr::addr_of_mut!((*dst).n_followers).write(msg.n_followers);
+            std::ptr::addr_of_mut!((*dst).n_obstacles).write(msg.n_obstacles);
+            std::ptr::copy_nonoverlapping(
+                msg.followers.as_ptr(),
+                std::ptr::addr_of_mut!((*dst).followers).cast::<BodyState>(),
+                nf,
+            );
+            std::ptr::copy_nonoverlapping(
+                msg.obstacles.as_ptr(),
+                std::ptr::addr_of_mut!((*dst).obstacles).cast::<ObstacleMsg>(),
+                no,
+            );
+            sample.assume_init().send().map_err(|e| format!("{e:?}"))?;
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -275,7 +339,7 @@ mod tests {
 
     #[test]
     fn names_follow_the_scheme() {
-        let n = ServiceNames::new("ss12x3");
+        let n = ServiceNames::new("ss12x3", 4);
         assert_eq!(n.world(), "safeswarm/ss12x3/world");
         assert_eq!(n.leader(), "safeswarm/ss12x3/leader");
         assert_eq!(n.estimate(3), "safeswarm/ss12x3/estimate/3");

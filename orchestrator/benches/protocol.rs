@@ -59,7 +59,7 @@ fn iceoryx2_ops(c: &mut Criterion) {
     else {
         return;
     };
-    let names = ServiceNames::new(&run.run_id);
+    let names = ServiceNames::new(&run.run_id, 4);
     let (Ok(ws), Ok(cs)) = (
         services::world(&node, &names),
         services::command(&node, &names, 0),

@@ -96,8 +96,9 @@ enum Command {
         /// Ticks of a realtime measurement (at most --ticks).
         #[arg(long, default_value_t = 5000)]
         realtime_ticks: u64,
-        /// CPU placement: none, spread (plant on CPU 0, agents spread), one (all on CPU 0).
-        #[arg(long, default_value = "spread")]
+        /// CPU placement: none, spread (plant on CPU 0, agents alternate), blocks (as
+        /// spread, ring neighbours on the same CPU), one (all on CPU 0).
+        #[arg(long, default_value = "blocks")]
         pin: String,
         /// No progress lines.
         #[arg(long, short)]
@@ -295,12 +296,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 .collect::<Result<_>>()?;
             extras.repeat = repeat.clamp(1, 99);
             extras.realtime_ticks = realtime_ticks.max(10);
-            extras.pin = match pin.as_str() {
-                "none" => Pin::None,
-                "spread" => Pin::Spread,
-                "one" => Pin::One,
-                other => anyhow::bail!("--pin: {other:?} is not none, spread or one"),
-            };
+            extras.pin = Pin::parse(&pin)
+                .with_context(|| format!("--pin: {pin:?} is not {}", Pin::NAMES))?;
             anyhow::ensure!(
                 !agents.is_empty() && agents.iter().all(|&n| (1..=64).contains(&n)),
                 "--agents: swarm sizes must be 1..=64"

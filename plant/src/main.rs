@@ -108,7 +108,7 @@ struct Ports {
     world_svc: services::PubSub<WorldMsg>,
     leader_svc: services::PubSub<LeaderMsg>,
     command_svcs: Vec<services::PubSub<CommandMsg>>,
-    world: Publisher<ipc::Service, WorldMsg, ()>,
+    world: services::WorldPublisher,
     leader: Publisher<ipc::Service, LeaderMsg, ()>,
     control: Publisher<ipc::Service, ControlMsg, ()>,
     faults: Publisher<ipc::Service, LinkFaultMsg, ()>,
@@ -156,11 +156,13 @@ fn open_ports(
         None
     };
     Ok(Ports {
-        world: world_svc
-            .publisher_builder()
-            .name(&port)
-            .create()
-            .map_err(|e| port_err(&names.world(), e))?,
+        world: services::WorldPublisher::new(
+            world_svc
+                .publisher_builder()
+                .name(&port)
+                .create()
+                .map_err(|e| port_err(&names.world(), e))?,
+        ),
         leader: leader_svc
             .publisher_builder()
             .name(&port)
@@ -592,7 +594,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| port_err("node", e))?;
-    let names = ServiceNames::new(&cfg.run.run_id);
+    let names = ServiceNames::new(&cfg.run.run_id, n);
     let ports = open_ports(&node, &names, n, mode)?;
 
     std::fs::create_dir_all(&cfg.out_dir)
@@ -761,19 +763,25 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
 }
 
 /// Receive every pending command; updates `agents` and the open tick tracks.
-/// Returns the number of commands received. `ooo_wait`: lockstep, where an
-/// agent under an `out_of_order` corruption answers each tick with one
-/// wrongly stamped message.
+/// Returns the number of commands received. `lockstep`: every agent answers
+/// each tick with one message (an agent under an `out_of_order` corruption
+/// with one wrongly stamped message), so an agent whose answer to the
+/// newest tick is in is not read again this tick (no empty receive per
+/// answered agent on every poll: at 16 agents that is most of a poll).
 fn drain_commands(
     ports: &Ports,
     agents: &mut [AgentState],
     tracks: &mut VecDeque<TickTrack>,
     stats: &mut Stats,
-    ooo_wait: bool,
+    lockstep: bool,
 ) -> Result<usize> {
+    let ooo_wait = lockstep;
+    let answered = |tracks: &VecDeque<TickTrack>, i: usize| {
+        lockstep && tracks.back().is_some_and(|t| t.got[i])
+    };
     let mut got = 0;
     for (i, sub) in ports.commands.iter().enumerate() {
-        loop {
+        while !answered(tracks, i) {
             // A dead publisher being cleaned up can make a receive fail: the
             // agent is then silent, never a reason to stop the plant.
             let s = match sub.receive() {
@@ -842,7 +850,9 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
     let t = Instant::now();
     msg.published_ns = wait::monotonic_ns();
     // Only the used entries of the fixed-capacity arrays are written.
-    services::send_world(&ports.world, msg)
+    ports
+        .world
+        .send(msg)
         .map_err(|e| anyhow::anyhow!("iceoryx2 world send: {e}"))?;
     Ok(t)
 }
@@ -1315,6 +1325,14 @@ fn lockstep(
         let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
         let mut last_proc_check = Instant::now();
         loop {
+            if backoff.polls() == 1 {
+                // Back from the first yield: loan the next world now, off
+                // the path from the last command to the next publish.
+                rt.ports
+                    .world
+                    .prepare()
+                    .map_err(|e| anyhow::anyhow!("iceoryx2 world loan: {e}"))?;
+            }
             drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, true)?;
             if tracks[0].remaining == 0 {
                 break;

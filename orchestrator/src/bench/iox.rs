@@ -58,11 +58,13 @@ fn service_name(name: &str) -> Result<ServiceName> {
 }
 
 /// `<run>/bench-estimate/<i>`: [`TimedEstimate`], sized like the runtime's
-/// estimate services (a local copy of `ipc_types::services`' private helper).
+/// estimate services for `n` followers (a local copy of
+/// `ipc_types::services`' private helper).
 fn estimate_svc(
     node: &Node<ipc::Service>,
     run_id: &str,
     i: usize,
+    n: usize,
 ) -> Result<PubSub<TimedEstimate>> {
     let name = format!("safeswarm/{run_id}/bench-estimate/{i}");
     let sn = service_name(&name)?;
@@ -72,8 +74,8 @@ fn estimate_svc(
             .service_builder(&sn)
             .publish_subscribe::<TimedEstimate>()
             .max_publishers(2)
-            .max_subscribers(MAX_FOLLOWERS + 8)
-            .max_nodes(MAX_FOLLOWERS + 16)
+            .max_subscribers(n + 8)
+            .max_nodes(n + 16)
             .subscriber_max_buffer_size(8)
             .history_size(0)
             .enable_safe_overflow(true)
@@ -150,15 +152,17 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     let event = cfg.transport == Transport::Iceoryx2Event;
     let realtime = cfg.mode == BenchMode::Realtime;
     let node = node(cfg, ipc_types::PLANT_NODE)?;
-    let names = ServiceNames::new(&cfg.run.run_id);
+    let names = ServiceNames::new(&cfg.run.run_id, n);
     let world_svc = services::world(&node, &names)?;
     let leader_svc = services::leader(&node, &names)?;
     let control_svc = services::control(&node, &names)?;
     let status_svc = services::status(&node, &names)?;
-    let world: Pub<WorldMsg> = world_svc
-        .publisher_builder()
-        .create()
-        .map_err(|x| e("world", x))?;
+    let world = services::WorldPublisher::new(
+        world_svc
+            .publisher_builder()
+            .create()
+            .map_err(|x| e("world", x))?,
+    );
     let leader: Pub<LeaderMsg> = leader_svc
         .publisher_builder()
         .create()
@@ -234,20 +238,30 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
         }
         backoff.idle_sleep();
     }
-    let _ = world.update_connections();
+    let _ = world.port().update_connections();
     let _ = leader.update_connections();
     let _ = control.update_connections();
 
     let dt = cfg.dt_ns as f64 * 1e-9;
     let mut tracks = Tracks::new(n, cfg.warmup);
     let mut msg = WorldMsg::default();
-    let drain = |tracks: &mut Tracks, msg: &mut WorldMsg| -> Result<()> {
-        for sub in &commands {
+    // `waiting_for` (lockstep, as plant/src/main.rs): an agent sends one
+    // command per tick, so the plant stops reading an agent once its command
+    // for that tick is in (no further, empty receive) and skips it on later
+    // polls: a poll costs one receive per agent still computing.
+    let drain = |tracks: &mut Tracks, msg: &mut WorldMsg, waiting_for: Option<u64>| -> Result<()> {
+        for (i, sub) in commands.iter().enumerate() {
+            if waiting_for.is_some_and(|k| tracks.answered(k, i)) {
+                continue;
+            }
             while let Some(s) = sub.receive().map_err(|x| e("command receive", x))? {
                 let c: CommandMsg = *s;
                 drop(s);
                 tracks.command(&c, now_ns());
                 proto::apply_command(msg, &c, dt);
+                if waiting_for.is_some_and(|k| tracks.answered(k, i)) {
+                    break;
+                }
             }
         }
         Ok(())
@@ -268,7 +282,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             .send_copy(proto::leader(k, dt))
             .map_err(|x| e("leader send", x))?;
         let t_pub = now_ns();
-        services::send_world(&world, &msg).map_err(|x| e("world send", x))?;
+        world.send(&msg).map_err(|x| e("world send", x))?;
         tracks.publish(k, t_pub);
         if let Some(w) = &wake {
             let _ = w.notify();
@@ -277,7 +291,11 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             // Lockstep: every command of tick k before tick k+1.
             let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
             loop {
-                drain(&mut tracks, &mut msg)?;
+                if backoff.polls() == 1 {
+                    // Back from the first yield: loan the next world now.
+                    world.prepare().map_err(|x| e("world loan", x))?;
+                }
+                drain(&mut tracks, &mut msg, Some(k))?;
                 if tracks.outstanding(k) == 0 {
                     break;
                 }
@@ -305,7 +323,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                 nap: Duration::from_micros(40),
             });
             loop {
-                drain(&mut tracks, &mut msg)?;
+                drain(&mut tracks, &mut msg, None)?;
                 let now = Instant::now();
                 if now + Duration::from_micros(30) >= next {
                     break;
@@ -320,7 +338,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                     None => backoff.idle(|nap| std::thread::sleep(nap.min(left))),
                 }
             }
-            drain(&mut tracks, &mut msg)?;
+            drain(&mut tracks, &mut msg, None)?;
             tracks.deadline(k);
             watch.check()?;
         }
@@ -343,7 +361,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     let event = cfg.transport == Transport::Iceoryx2Event;
     let realtime = cfg.mode == BenchMode::Realtime;
     let node = node(cfg, &ipc_types::agent_node_name(i))?;
-    let names = ServiceNames::new(&cfg.run.run_id);
+    let names = ServiceNames::new(&cfg.run.run_id, n);
     let world_svc = services::world(&node, &names)?;
     let world: Sub<WorldMsg> = world_svc
         .subscriber_builder()
@@ -367,14 +385,14 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     let nbs = proto::neighbours(i, n);
     let mut nb_subs: Vec<(PubSub<TimedEstimate>, Sub<TimedEstimate>)> = Vec::new();
     for &j in &nbs {
-        let s = estimate_svc(&node, &cfg.run.run_id, j)?;
+        let s = estimate_svc(&node, &cfg.run.run_id, j, n)?;
         let sub = s
             .subscriber_builder()
             .create()
             .map_err(|x| e("estimate", x))?;
         nb_subs.push((s, sub));
     }
-    let est_svc = estimate_svc(&node, &cfg.run.run_id, i)?;
+    let est_svc = estimate_svc(&node, &cfg.run.run_id, i, n)?;
     let estimate: Pub<TimedEstimate> = est_svc
         .publisher_builder()
         .create()

@@ -29,14 +29,17 @@
 //! prefix/root ([`ipc_types::RunIds`]), removed afterwards and checked.
 //!
 //! The CLI sets modes, transports, repeat, realtime ticks and pinning
-//! (`orchestrator bench --help`); `--pin spread` (default) puts the plant on
-//! CPU 0 and agent i on CPU (i+1) mod cpus, for every transport alike. Two
+//! (`orchestrator bench --help`); `--pin blocks` (default) puts the plant on
+//! CPU 0 and the agents in contiguous blocks (ring neighbours side by side,
+//! as many processes per CPU as `--pin spread`, which alternates them), for
+//! every transport alike. Measured here at 16 agents, iceoryx2 lockstep p50:
+//! blocks 38.5 µs, spread 43 µs (most estimate links stay on one core). Two
 //! settings are environment variables only (read by [`run`] and
 //! [`BenchExtras::from_env`]): `SAFESWARM_BENCH_WARMUP` (1000 ticks) and
 //! `SAFESWARM_BENCH_IN_PLACE` (default `1`: iceoryx2 agents read the world in
 //! place from the held sample, as `agent/src/main.rs` does; `0`: copy it out
 //! first). The plant writes only the used entries of
-//! the world ([`ipc_types::services::send_world`], as `plant/src/main.rs`).
+//! the world ([`ipc_types::services::WorldPublisher`], as `plant/src/main.rs`).
 
 mod common;
 mod inproc;
@@ -78,8 +81,53 @@ pub enum Pin {
     None,
     /// Plant on CPU 0, agent i on CPU (i+1) mod cpus.
     Spread,
+    /// As many processes per CPU as `Spread`, but ring neighbours side by
+    /// side: agents 0, 1, … fill CPU 1, then CPU 2, …, then CPU 0 (with the
+    /// plant), so most estimate links stay on one core.
+    Blocks,
     /// Every process on CPU 0.
     One,
+}
+
+impl Pin {
+    pub const NAMES: &'static str = "none, spread, blocks or one";
+
+    pub fn parse(s: &str) -> Option<Pin> {
+        match s.trim() {
+            "none" => Some(Pin::None),
+            "spread" => Some(Pin::Spread),
+            "blocks" => Some(Pin::Blocks),
+            "one" => Some(Pin::One),
+            _ => None,
+        }
+    }
+
+    /// The CPU of process `slot` (0 = the plant, 1 + i = agent i) of a
+    /// measurement with `n` agents on a machine with `cpus` CPUs.
+    pub fn cpu(self, slot: usize, n: usize, cpus: usize) -> Option<usize> {
+        let cpus = cpus.max(1);
+        match self {
+            Pin::None => None,
+            Pin::One => Some(0),
+            Pin::Spread => Some(slot % cpus),
+            Pin::Blocks => {
+                if slot == 0 {
+                    return Some(0);
+                }
+                // Spread's count per CPU (the plant is one of CPU 0's).
+                let count = |c: usize| (0..=n).filter(|s| s % cpus == c).count();
+                let mut first = 0; // first agent of the CPU being filled
+                for c in (1..cpus).chain(std::iter::once(0)) {
+                    let take = if c == 0 { count(0) - 1 } else { count(c) };
+                    if slot - 1 < first + take {
+                        return Some(c);
+                    }
+                    first += take;
+                }
+                Some(0)
+            }
+        }
+    }
 }
 
 /// Settings the CLI does not expose (yet); see the module docs.
@@ -108,7 +156,7 @@ impl Default for BenchExtras {
             repeat: 1,
             realtime_ticks: 5000,
             warmup: 1000,
-            pin: Pin::Spread,
+            pin: Pin::Blocks,
             iox_in_place: true,
         }
     }
@@ -157,12 +205,8 @@ impl BenchExtras {
             x.iox_in_place = matches!(v.trim(), "1" | "true" | "yes");
         }
         if let Some(v) = var("SAFESWARM_BENCH_PIN") {
-            x.pin = match v.trim() {
-                "none" => Pin::None,
-                "spread" => Pin::Spread,
-                "one" => Pin::One,
-                o => bail!("SAFESWARM_BENCH_PIN: {o:?} is not none, spread or one"),
-            };
+            x.pin = Pin::parse(&v)
+                .with_context(|| format!("SAFESWARM_BENCH_PIN: {v:?} is not {}", Pin::NAMES))?;
         }
         Ok(x)
     }

@@ -53,13 +53,8 @@ pub fn online_cpus() -> usize {
 /// 1 µs and SCHED_FIFO at this priority where permitted.
 pub const RT_PRIORITY: i32 = 10;
 
-fn cpu_for(pin: Pin, slot: usize) -> Option<usize> {
-    let cpus = online_cpus();
-    match pin {
-        Pin::None => None,
-        Pin::One => Some(0),
-        Pin::Spread => Some(slot % cpus),
-    }
+fn cpu_for(pin: Pin, slot: usize, n: usize) -> Option<usize> {
+    pin.cpu(slot, n, online_cpus())
 }
 
 /// Run one measurement; failures become a failed entry, never a panic.
@@ -83,7 +78,8 @@ pub fn measure(m: &Measure) -> BenchResult {
     };
     let out = match m.transport {
         Transport::InProcess => {
-            let cpus: Vec<Option<usize>> = (0..=m.n).map(|s| cpu_for(m.pin, s)).collect();
+            let cpus: Vec<Option<usize>> =
+                (0..=m.n).map(|s| cpu_for(m.pin, s, m.n as usize)).collect();
             inproc::run(m.n, m.mode, m.ticks, m.warmup, DT_NS, &cpus)
         }
         _ => {
@@ -264,7 +260,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         orchestrator_pid: std::process::id(),
         plant_pid: 0,
         uds: None,
-        cpu: cpu_for(m.pin, 0),
+        cpu: cpu_for(m.pin, 0, m.n as usize),
         iox_in_place: m.iox_in_place,
     };
     let mut nodes: Vec<Node> = Vec::with_capacity(n + 1);
@@ -298,7 +294,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
             role: NodeRole::Agent(i as u32),
             plant_pid,
             uds,
-            cpu: cpu_for(m.pin, i + 1),
+            cpu: cpu_for(m.pin, i + 1, m.n as usize),
             ..base.clone()
         };
         nodes.push(spawn(m.exe, &format!("agent-{i}"), &cfg, keep)?);
