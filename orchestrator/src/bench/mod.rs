@@ -431,6 +431,41 @@ pub fn node_main() -> Result<()> {
 mod tests {
     use super::*;
 
+    #[test]
+    fn blocks_keeps_spread_counts_and_puts_neighbours_together() {
+        for (n, cpus) in [(1, 2), (4, 2), (16, 2), (32, 2), (5, 3), (16, 4), (3, 1)] {
+            let per_cpu = |pin: Pin| {
+                let mut c = vec![0; cpus];
+                for slot in 0..=n {
+                    c[pin.cpu(slot, n, cpus).expect("pinned")] += 1;
+                }
+                c
+            };
+            assert_eq!(
+                per_cpu(Pin::Blocks),
+                per_cpu(Pin::Spread),
+                "n={n} cpus={cpus}"
+            );
+            assert_eq!(
+                Pin::Blocks.cpu(0, n, cpus),
+                Some(0),
+                "the plant is on CPU 0"
+            );
+            // Contiguous: the CPU of agent i+1 differs from agent i's at
+            // most cpus-1 times along the ring.
+            let changes = (1..n)
+                .filter(|&i| Pin::Blocks.cpu(i, n, cpus) != Pin::Blocks.cpu(i + 1, n, cpus))
+                .count();
+            assert!(changes < cpus, "n={n} cpus={cpus}: {changes} changes");
+        }
+        // 4 agents on 2 CPUs: agents 0, 1 on CPU 1; 2, 3 with the plant.
+        let cpus: Vec<_> = (1..=4).map(|s| Pin::Blocks.cpu(s, 4, 2)).collect();
+        assert_eq!(cpus, [Some(1), Some(1), Some(0), Some(0)]);
+        assert_eq!(Pin::parse(" blocks "), Some(Pin::Blocks));
+        assert_eq!(Pin::parse("ring"), None);
+        assert_eq!(Pin::None.cpu(3, 4, 2), None);
+    }
+
     fn res(p50: Option<f64>) -> BenchResult {
         BenchResult {
             transport: "uds",

@@ -78,8 +78,7 @@ pub fn measure(m: &Measure) -> BenchResult {
     };
     let out = match m.transport {
         Transport::InProcess => {
-            let cpus: Vec<Option<usize>> =
-                (0..=m.n).map(|s| cpu_for(m.pin, s, m.n as usize)).collect();
+            let cpus: Vec<Option<usize>> = (0..=m.n).map(|s| cpu_for(m.pin, s, m.n)).collect();
             inproc::run(m.n, m.mode, m.ticks, m.warmup, DT_NS, &cpus)
         }
         _ => {
@@ -260,7 +259,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         orchestrator_pid: std::process::id(),
         plant_pid: 0,
         uds: None,
-        cpu: cpu_for(m.pin, 0, m.n as usize),
+        cpu: cpu_for(m.pin, 0, m.n),
         iox_in_place: m.iox_in_place,
     };
     let mut nodes: Vec<Node> = Vec::with_capacity(n + 1);
@@ -294,7 +293,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
             role: NodeRole::Agent(i as u32),
             plant_pid,
             uds,
-            cpu: cpu_for(m.pin, i + 1, m.n as usize),
+            cpu: cpu_for(m.pin, i + 1, m.n),
             ..base.clone()
         };
         nodes.push(spawn(m.exe, &format!("agent-{i}"), &cfg, keep)?);
