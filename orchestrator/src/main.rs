@@ -64,6 +64,12 @@ enum Command {
         /// Skip the PNG figures.
         #[arg(long)]
         no_figures: bool,
+        /// CPU placement (multi-process): free (the kernel's), spread (plant
+        /// on CPU 0, agents alternate), one (all on CPU 0). Default: free in
+        /// lockstep; in realtime one while the swarm's worst-case compute
+        /// fits a quarter of a tick (up to 8 agents at 1 kHz), else free.
+        #[arg(long)]
+        pin: Option<String>,
         /// No progress bar and no summary on the terminal.
         #[arg(long, short)]
         quiet: bool,
@@ -345,8 +351,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
             out,
             set,
             no_figures,
+            pin,
             quiet,
         } => {
+            let placement = match pin {
+                Some(p) => Some(multiproc::Placement::parse(&p).with_context(|| {
+                    format!("--pin: {p:?} is not {}", multiproc::Placement::NAMES)
+                })?),
+                None => None,
+            };
+            anyhow::ensure!(
+                placement.is_none() || !in_process,
+                "--pin applies to multi-process runs, not --in-process"
+            );
             let mut s = scenario::load_with(&path, &set)?;
             if let Some(d) = duration {
                 anyhow::ensure!(
@@ -363,7 +380,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             let dir = out.unwrap_or_else(|| rundir::default_dir(&s.name));
             rundir::prepare(&dir)?;
-            up(&s, &dir, in_process, !no_figures, quiet)
+            up(&s, &dir, in_process, placement, !no_figures, quiet)
         }
     }
 }
@@ -386,6 +403,7 @@ fn up(
     s: &Scenario,
     dir: &std::path::Path,
     in_process: bool,
+    placement: Option<multiproc::Placement>,
     with_figures: bool,
     quiet: bool,
 ) -> Result<ExitCode> {
@@ -423,6 +441,9 @@ fn up(
         (o.metrics, info)
     } else {
         let mut opts = multiproc::MultiOptions::new(s.mode, dir);
+        if placement.is_some() {
+            opts.placement = placement;
+        }
         let b = bar.clone();
         opts.progress = Some(Box::new(move |done, _| b.set_position(done)));
         opts.stop = Some(Arc::clone(&stop));

@@ -67,12 +67,10 @@ pub struct MultiOptions {
     /// An extra stop flag (e.g. the CLI's own signal flag); SIGINT/SIGTERM
     /// are caught by [`run`] itself as well.
     pub stop: Option<Arc<AtomicBool>>,
-    /// Pin each process to a CPU (plant on 0, agent i on CPU (i+1) mod
-    /// cpus). Default: off. On a quiet machine pinning made lockstep ticks
-    /// ~10 % faster; on a loaded one (a compiler on one core) the paper run
-    /// took 272 s instead of 6 s, because pinned yield-polling processes
-    /// cannot move to the free core. `SAFESWARM_PIN_CPUS=1` turns it on.
-    pub pin_cpus: bool,
+    /// Where the processes run; `None`: [`Placement::default_for`] the
+    /// scenario. `SAFESWARM_PIN_CPUS` (free, spread or one; 1 = spread,
+    /// 0 = free) sets it too.
+    pub placement: Option<Placement>,
     /// Realtime mode: SCHED_FIFO priority of the plant and the agents
     /// (default 10; `None` = normal scheduling). Ignored in lockstep.
     pub rt_priority: Option<i32>,
@@ -86,11 +84,9 @@ impl MultiOptions {
             bin_dir: None,
             progress: None,
             stop: None,
-            pin_cpus: match std::env::var("SAFESWARM_PIN_CPUS").as_deref() {
-                Ok("0") | Ok("false") | Ok("no") => false,
-                Ok("1") | Ok("true") | Ok("yes") => true,
-                _ => false,
-            },
+            placement: std::env::var("SAFESWARM_PIN_CPUS")
+                .ok()
+                .and_then(|v| Placement::parse(&v)),
             rt_priority: Some(10),
         }
     }
@@ -142,6 +138,8 @@ pub struct MultiOutcome {
     pub overruns: u64,
     /// Realtime: largest lateness of a tick start behind its deadline, µs.
     pub max_lateness_us: f64,
+    /// Where the processes ran.
+    pub placement: Placement,
     /// Per directed link j → i: ticks where the estimate used was older than k−1.
     pub link_staleness: Vec<LinkStaleness>,
     /// What each agent opened, in its own words (sorted by agent).
@@ -207,6 +205,7 @@ impl MultiOutcome {
                 "max_lateness_us": self.max_lateness_us,
             }),
         );
+        m.insert("placement".into(), self.placement.label().into());
         m.insert("link_staleness".into(), v(to_value(&self.link_staleness)));
         m.insert("connections".into(), v(to_value(&self.connections)));
         m.insert("iceoryx2_services".into(), v(to_value(&self.wiring)));
@@ -306,12 +305,70 @@ pub fn check_scenario(s: &Scenario) -> Result<()> {
     Ok(())
 }
 
-/// Which CPU each process goes to with `pin_cpus` (slot 0 = plant).
-fn cpu_for(slot: usize, n_cpus: usize) -> Option<usize> {
-    if n_cpus <= 1 {
-        return None;
+/// Where the plant and the agents run.
+///
+/// Measured on this machine class (2 vCPUs of a VM):
+/// - lockstep: pinning made ticks ~10 % faster on a quiet machine, but on a
+///   loaded one (a compiler on one core) the paper run took 272 s instead of
+///   6 s, because pinned yield-polling processes cannot move to the free
+///   core: lockstep leaves placement to the kernel;
+/// - realtime at 1 kHz: a sleeping process on this VM wakes more than 1 ms
+///   late on ~0.1 % of its wake-ups (a bare C `clock_nanosleep` loop,
+///   SCHED_FIFO, pinned: 24–33 of 30 000), and every agent on a second vCPU
+///   adds its own late wake-ups: 13–106 missed ticks in 30 s spread, 0 in
+///   three runs with every process on CPU 0, where the plant's wake-up is
+///   the only one that matters (a late plant is an overrun, not a miss).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Placement {
+    /// The kernel places every process.
+    Free,
+    /// Plant on CPU 0, agent i on CPU (i + 1) mod cpus.
+    Spread,
+    /// Every process on CPU 0.
+    One,
+}
+
+impl Placement {
+    pub const NAMES: &'static str = "free, spread or one";
+
+    pub fn parse(s: &str) -> Option<Self> {
+        match s.trim() {
+            "free" | "0" | "false" | "no" => Some(Placement::Free),
+            "spread" | "1" | "true" | "yes" => Some(Placement::Spread),
+            "one" => Some(Placement::One),
+            _ => None,
+        }
     }
-    Some(slot % n_cpus)
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Placement::Free => "free",
+            Placement::Spread => "spread",
+            Placement::One => "one",
+        }
+    }
+
+    /// Lockstep: free. Realtime: one CPU while every agent's worst-case
+    /// step (~30 µs with an active barrier) fits a quarter of the tick
+    /// (at 1 kHz: up to 8 agents), else free.
+    pub fn default_for(scenario: &Scenario) -> Self {
+        let worst_tick_s = scenario.n_followers() as f64 * 30e-6;
+        match scenario.mode {
+            Mode::Realtime if worst_tick_s <= scenario.dt / 4.0 => Placement::One,
+            _ => Placement::Free,
+        }
+    }
+
+    /// The CPU of process `slot` (0 = the plant, 1 + i = agent i).
+    pub fn cpu(self, slot: usize, n_cpus: usize) -> Option<usize> {
+        match self {
+            Placement::Free => None,
+            Placement::One => Some(0),
+            Placement::Spread if n_cpus <= 1 => None,
+            Placement::Spread => Some(slot % n_cpus),
+        }
+    }
 }
 
 struct Collected {
@@ -413,6 +470,9 @@ fn supervise(
     let n_cpus = std::thread::available_parallelism()
         .map(|x| x.get())
         .unwrap_or(1);
+    let placement = opts
+        .placement
+        .unwrap_or_else(|| Placement::default_for(scenario));
     let out_dir = std::fs::canonicalize(&opts.out_dir).unwrap_or_else(|_| opts.out_dir.clone());
     let base = LaunchConfig {
         protocol: PROTOCOL_VERSION,
@@ -423,11 +483,7 @@ fn supervise(
         out_dir,
         orchestrator_pid: me,
         plant_pid: 0,
-        cpu: if opts.pin_cpus {
-            cpu_for(0, n_cpus)
-        } else {
-            None
-        },
+        cpu: placement.cpu(0, n_cpus),
         rt_priority: opts.rt_priority,
         restart: false,
     };
@@ -444,15 +500,10 @@ fn supervise(
         tx.clone(),
     )?);
     let plant_pid = procs[0].pid;
-    let pin_cpus = opts.pin_cpus;
     let agent_cfg = |i: usize, restart: bool| LaunchConfig {
         role: Role::Agent(i as u32),
         plant_pid,
-        cpu: if pin_cpus {
-            cpu_for(i + 1, n_cpus)
-        } else {
-            None
-        },
+        cpu: placement.cpu(i + 1, n_cpus),
         restart,
         ..base.clone()
     };
@@ -724,6 +775,7 @@ fn supervise(
         missed_per_agent: d.map(|d| d.missed_per_agent.clone()).unwrap_or_default(),
         overruns: d.map(|d| d.overruns).unwrap_or(0),
         max_lateness_us: d.map(|d| d.max_lateness_us).unwrap_or(0.0),
+        placement,
         link_staleness,
         connections: col.connections.into_iter().flatten().collect(),
         wiring: col.wiring,
@@ -1080,10 +1132,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn cpu_placement_spreads_over_cpus() {
-        assert_eq!(cpu_for(0, 1), None);
-        assert_eq!(cpu_for(0, 2), Some(0));
-        assert_eq!(cpu_for(3, 2), Some(1));
+    fn cpu_placement() {
+        assert_eq!(Placement::Spread.cpu(0, 1), None);
+        assert_eq!(Placement::Spread.cpu(0, 2), Some(0));
+        assert_eq!(Placement::Spread.cpu(3, 2), Some(1));
+        assert_eq!(Placement::One.cpu(3, 2), Some(0));
+        assert_eq!(Placement::Free.cpu(3, 2), None);
+        assert_eq!(Placement::parse("1"), Some(Placement::Spread));
+        assert_eq!(Placement::parse(" one"), Some(Placement::One));
+        assert_eq!(Placement::parse("all"), None);
+        // Defaults: lockstep free; realtime one CPU for the paper's 4
+        // agents at 1 kHz, free for 32 (32 × 30 µs > dt / 4).
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
+        let mut s = scenario::load(&path).expect("paper scenario");
+        s.mode = Mode::Lockstep;
+        assert_eq!(Placement::default_for(&s), Placement::Free);
+        s.mode = Mode::Realtime;
+        assert_eq!(Placement::default_for(&s), Placement::One);
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/swarm32.toml");
+        let mut s = scenario::load(&path).expect("swarm32 scenario");
+        s.mode = Mode::Realtime;
+        assert_eq!(Placement::default_for(&s), Placement::Free);
     }
 
     #[test]
@@ -1113,7 +1182,9 @@ mod tests {
         };
         let out = std::env::var("SS_OUT").unwrap_or_else(|_| "/tmp/ss-drive".into());
         let mut o = MultiOptions::new(mode, &out);
-        o.pin_cpus = std::env::var("SS_PIN").is_ok();
+        if std::env::var("SS_PIN").is_ok() {
+            o.placement = Some(Placement::Spread);
+        }
         let r = run(&s, o).expect("run");
         println!(
             "stop {:?} ticks {} wall {:.3} loop {:.3} setup {:.1} ms latency {:?} missed {} overruns {} lateness {:.0} us",

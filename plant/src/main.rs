@@ -1418,8 +1418,13 @@ fn realtime(
         // class a sleeping vCPU is sometimes woken milliseconds late) still
         // gives the agents half a tick to answer, so that the plant's own
         // lateness is counted as an overrun, not as missed agent deadlines;
-        // the schedule stays absolute, the following ticks catch up.
-        let next = (deadline + dt).max(Instant::now() + dt / 2);
+        // the schedule stays absolute, the following ticks catch up: a late
+        // tick goes on as soon as every command is in (waiting for a
+        // deadline already past only prolonged the catch-up: after a 100 ms
+        // stall of the VM, 200 ticks overran instead of 100).
+        let on_time = deadline + dt;
+        let next = on_time.max(Instant::now() + dt / 2);
+        let catching_up = next > on_time;
         let mut backoff = Backoff::new(WaitPolicy {
             spin_for: Duration::from_micros(150),
             nap: Duration::from_micros(40),
@@ -1431,6 +1436,9 @@ fn realtime(
                 break;
             }
             let outstanding = tracks.back().map(|t| t.remaining).unwrap_or(0);
+            if outstanding == 0 && catching_up {
+                break;
+            }
             if outstanding == 0 {
                 // Everything of tick k is in: sleep to just before the deadline.
                 wait::sleep_until(next - Duration::from_micros(30), Duration::from_micros(60));
