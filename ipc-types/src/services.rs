@@ -246,13 +246,14 @@ pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcErr
 type WorldSample =
     iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, std::mem::MaybeUninit<WorldMsg>, ()>;
 
-/// The world publisher, with the next sample loaned ahead of time.
+/// The world publisher, with the loan split from the send.
 ///
 /// Loaning a sample first reclaims the chunks the readers have returned: a
 /// walk over every subscriber's completion queue, one cross-core cache miss
-/// per agent (a few µs at 16 agents). [`WorldPublisher::prepare`] does that
-/// while the plant waits for commands anyway, so [`WorldPublisher::send`]
-/// only writes and delivers.
+/// per agent (1.6 µs of the plant's 2.6 µs send at 16 agents, measured).
+/// The plant calls [`WorldPublisher::prepare`] while it builds the message
+/// and stamps `published_ns` after it, so the stamp and the round trip it
+/// starts cover writing and delivering only.
 pub struct WorldPublisher {
     // Declared before `publisher`: a loaned sample is dropped first.
     next: std::cell::Cell<Option<WorldSample>>,

@@ -847,6 +847,12 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
         })
         .map_err(|e| port_err("leader send", e))?;
     world_msg(world, msg);
+    // Loan (reclaiming the samples readers returned) before the stamp: the
+    // round trip starts at the send.
+    ports
+        .world
+        .prepare()
+        .map_err(|e| anyhow::anyhow!("iceoryx2 world loan: {e}"))?;
     let t = Instant::now();
     msg.published_ns = wait::monotonic_ns();
     // Only the used entries of the fixed-capacity arrays are written.
@@ -1324,15 +1330,9 @@ fn lockstep(
         tracks.push_back(new_track(k, t_pub, &rt.agents));
         let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
         let mut last_proc_check = Instant::now();
+        // No agent can have answered a world just published: yield first.
+        backoff.idle_sleep();
         loop {
-            if backoff.polls() == 1 {
-                // Back from the first yield: loan the next world now, off
-                // the path from the last command to the next publish.
-                rt.ports
-                    .world
-                    .prepare()
-                    .map_err(|e| anyhow::anyhow!("iceoryx2 world loan: {e}"))?;
-            }
             drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, true)?;
             if tracks[0].remaining == 0 {
                 break;

@@ -44,13 +44,21 @@ impl Tracks {
 
     /// Tick `tick` was published at `published_ns`.
     pub fn publish(&mut self, tick: u64, published_ns: u64) {
+        // Reuse the oldest track's buffer: no allocation per tick.
+        let mut got = if self.open.len() >= 4 {
+            self.open.pop_front().map(|o| o.got).unwrap_or_default()
+        } else {
+            Vec::with_capacity(self.n)
+        };
         while self.open.len() >= 4 {
             self.open.pop_front();
         }
+        got.clear();
+        got.resize(self.n, false);
         self.open.push_back(Open {
             tick,
             published_ns,
-            got: vec![false; self.n],
+            got,
             remaining: self.n,
         });
     }

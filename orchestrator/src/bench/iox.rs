@@ -281,6 +281,9 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
         leader
             .send_copy(proto::leader(k, dt))
             .map_err(|x| e("leader send", x))?;
+        // Loan (reclaiming what readers returned) as part of building the
+        // message; the round trip starts at the send.
+        world.prepare().map_err(|x| e("world loan", x))?;
         let t_pub = now_ns();
         world.send(&msg).map_err(|x| e("world send", x))?;
         tracks.publish(k, t_pub);
@@ -290,11 +293,9 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
         if !realtime {
             // Lockstep: every command of tick k before tick k+1.
             let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
+            // No agent can have answered a world just published: yield first.
+            backoff.idle_sleep();
             loop {
-                if backoff.polls() == 1 {
-                    // Back from the first yield: loan the next world now.
-                    world.prepare().map_err(|x| e("world loan", x))?;
-                }
                 drain(&mut tracks, &mut msg, Some(k))?;
                 if tracks.outstanding(k) == 0 {
                     break;
