@@ -315,9 +315,10 @@ pub fn check_scenario(s: &Scenario) -> Result<()> {
 /// - realtime at 1 kHz: a sleeping process on this VM wakes more than 1 ms
 ///   late on ~0.1 % of its wake-ups (a bare C `clock_nanosleep` loop,
 ///   SCHED_FIFO, pinned: 24–33 of 30 000), and every agent on a second vCPU
-///   adds its own late wake-ups: 13–106 missed ticks in 30 s spread, 0 in
-///   three runs with every process on CPU 0, where the plant's wake-up is
-///   the only one that matters (a late plant is an overrun, not a miss).
+///   adds its own late wake-ups: 13–106 missed ticks in 30 s with the
+///   kernel placing the processes, 0–1 in six runs with every process on
+///   CPU 0, where the plant's wake-up is the only one that matters (a late
+///   plant is an overrun, not a miss).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Placement {
