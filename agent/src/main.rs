@@ -651,16 +651,12 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         // this estimate is delivered).
         ports
             .estimate
-            .send_copy({
-                let mut e = EstimateMsg {
-                    tick: stamp,
-                    agent: i as u32,
-                    _reserved: 0,
-                    chi: chi.into(),
-                    zeta: zeta.into(),
-                };
-                e.set_world_tick(k);
-                e
+            .send_copy(EstimateMsg {
+                tick: stamp,
+                agent: i as u32,
+                world_tick: k as u32,
+                chi: chi.into(),
+                zeta: zeta.into(),
             })
             .map_err(|e| port_err("estimate send", e))?;
         let elapsed = started.elapsed().as_nanos() as u64;

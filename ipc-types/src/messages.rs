@@ -110,17 +110,16 @@ pub struct EstimateMsg {
     pub agent: u32,
     /// Transport framing, written by the agent runtime, not the controller:
     /// the low 32 bits of the world tick this estimate answers (see
-    /// [`EstimateMsg::answers_before`]). Kept under this name because other
-    /// code builds the struct literally.
-    pub _reserved: u32,
+    /// [`EstimateMsg::answers_before`]).
+    pub world_tick: u32,
     pub chi: [f64; 3],
     pub zeta: [f64; 3],
 }
 
 impl EstimateMsg {
-    /// The world-tick framing of [`EstimateMsg::_reserved`].
+    /// Set [`EstimateMsg::world_tick`] from a full tick.
     pub fn set_world_tick(&mut self, k: u64) {
-        self._reserved = k as u32;
+        self.world_tick = k as u32;
     }
 
     /// Was this estimate sent while its sender processed a world older than
@@ -129,7 +128,7 @@ impl EstimateMsg {
     /// arrives early — a fast neighbour already done with world k — waits
     /// for the next tick. Exact for ticks less than 2^31 apart.
     pub fn answers_before(&self, k: u64) -> bool {
-        ((k as u32).wrapping_sub(self._reserved) as i32) > 0
+        ((k as u32).wrapping_sub(self.world_tick) as i32) > 0
     }
 }
 

@@ -267,7 +267,7 @@ pub fn trivial_agent(
     let est = EstimateMsg {
         tick: world.tick,
         agent: i as u32,
-        _reserved: 0,
+        world_tick: world.tick as u32,
         chi,
         zeta,
     };
