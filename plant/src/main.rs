@@ -1419,9 +1419,9 @@ fn realtime(
         // gives the agents half a tick to answer, so that the plant's own
         // lateness is counted as an overrun, not as missed agent deadlines;
         // the schedule stays absolute, the following ticks catch up: a late
-        // tick goes on as soon as every command is in (waiting for a
-        // deadline already past only prolonged the catch-up: after a 100 ms
-        // stall of the VM, 200 ticks overran instead of 100).
+        // tick goes on as soon as every command is in (waiting out half a
+        // tick regardless recovered only dt/2 per tick, so a 100 ms stall
+        // of the VM cost ~200 overrun ticks instead of ~100).
         let on_time = deadline + dt;
         let next = on_time.max(Instant::now() + dt / 2);
         let catching_up = next > on_time;
