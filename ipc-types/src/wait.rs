@@ -91,6 +91,7 @@ impl Backoff {
 
 /// CLOCK_MONOTONIC in nanoseconds (the same clock in every process, so
 /// timestamps can be compared across processes).
+#[inline]
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,

@@ -2,7 +2,10 @@
 //! and missed deadlines) and the agent's per-tick work (take in the
 //! neighbours' estimates, run the trivial controller, time it).
 
+use std::time::{Duration, Instant};
+
 use hdrhistogram::Histogram;
+use ipc_types::wait;
 use ipc_types::{CommandMsg, LeaderMsg, WorldMsg};
 
 use super::proto::{self, now_ns, HistData, NodeReport, TimedEstimate};
@@ -39,6 +42,15 @@ impl Tracks {
             latest: vec![None; n],
             missed: 0,
             overruns: 0,
+        }
+    }
+
+    /// Realtime: sleep until tick `k` is due at `deadline`; a tick started
+    /// more than `period` late (after warm-up) is an overrun.
+    pub fn start_realtime_tick(&mut self, k: u64, deadline: Instant, period: Duration) {
+        wait::sleep_until(deadline, Duration::from_micros(80));
+        if Instant::now().saturating_duration_since(deadline) > period && k >= self.warmup {
+            self.overruns += 1;
         }
     }
 

@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Result};
 use crossbeam_channel::{unbounded, Receiver, RecvTimeoutError, Sender};
-use ipc_types::wait;
 use ipc_types::{CommandMsg, LeaderMsg, WorldMsg};
 
 use super::common::{AgentCore, Tracks};
@@ -144,10 +143,7 @@ fn plant(
     for k in 0..ticks {
         let deadline = start + period * (k as u32);
         if realtime {
-            wait::sleep_until(deadline, Duration::from_micros(80));
-            if Instant::now().saturating_duration_since(deadline) > period && k >= warmup {
-                tracks.overruns += 1;
-            }
+            tracks.start_realtime_tick(k, deadline, period);
         }
         proto::fill_world(&mut msg, k, n, dt);
         let l = proto::leader(k, dt);

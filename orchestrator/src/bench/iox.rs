@@ -272,10 +272,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     for k in 0..cfg.ticks {
         let deadline = start + period * (k as u32);
         if realtime {
-            wait::sleep_until(deadline, Duration::from_micros(80));
-            if Instant::now().saturating_duration_since(deadline) > period && k >= cfg.warmup {
-                tracks.overruns += 1;
-            }
+            tracks.start_realtime_tick(k, deadline, period);
         }
         proto::fill_world(&mut msg, k, n, dt);
         leader

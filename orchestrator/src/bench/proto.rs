@@ -153,18 +153,7 @@ pub struct TimedEstimate {
 
 /// CLOCK_MONOTONIC in ns: one clock for every process of the machine
 /// (`std::time::Instant` values cannot be compared across processes).
-#[inline]
-pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid out-pointer.
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use ipc_types::wait::monotonic_ns as now_ns;
 
 /// The ring: agent i reads the estimates of i−1 and i+1 (mod n); with two
 /// agents each reads the other, one agent has no neighbour.
