@@ -30,14 +30,14 @@ fn obstacles(sc: &scenario::Scenario) -> Vec<ObstacleView> {
 }
 
 /// Criterion reports means and medians; the tail matters for a 1 kHz loop.
-/// Time `n` single calls (each on a fresh clone, cloning not timed) and
-/// print p50/p90/p99/p99.9/max.
-fn tail_latency<T>(name: &str, n: usize, fresh: impl Fn() -> T, mut call: impl FnMut(&mut T)) {
+/// Time `n` single calls (each on a fresh value from `fresh`, its making
+/// not timed) and print p50/p90/p99/p99.9/max.
+fn tail_latency<T>(name: &str, n: usize, mut fresh: impl FnMut() -> T, mut call: impl FnMut(T)) {
     let mut ns: Vec<u64> = Vec::with_capacity(n);
     for _ in 0..n {
-        let mut x = fresh();
+        let x = fresh();
         let t0 = std::time::Instant::now();
-        call(&mut x);
+        call(x);
         ns.push(t0.elapsed().as_nanos() as u64);
     }
     ns.sort_unstable();
@@ -143,7 +143,31 @@ fn bench(c: &mut Criterion) {
         QpStatus::Solved,
         "case (b) must solve the QP: {out:?}"
     );
+    // Steady state, as in an agent: one controller stepped tick after tick
+    // (its observers move on, the geometry stays), so the QP's clarabel
+    // solver is kept and only takes new data (`qp::Solvers`).
+    let mut steady = warm.clone();
+    let tick = std::cell::Cell::new(1);
+    let steady_step = |ctrl: &mut Controller| {
+        let out = ctrl.step(&near(tick.get()));
+        tick.set(tick.get() + 1);
+        out
+    };
     c.bench_function("control_step/active_barrier", |b| {
+        b.iter(|| black_box(steady_step(black_box(&mut steady))))
+    });
+    let solved = (0..1000)
+        .filter(|_| steady_step(&mut steady).qp.status == QpStatus::Solved)
+        .count();
+    assert_eq!(
+        solved,
+        1000,
+        "case (b) left the barrier after {} ticks",
+        tick.get()
+    );
+    // Cold: a fresh clone every call (it keeps no solver), so each call also
+    // sets clarabel up: the first tick a barrier binds.
+    c.bench_function("control_step/active_barrier_cold", |b| {
         b.iter_batched_ref(
             || warm.clone(),
             |ctrl| black_box(ctrl.step(black_box(&near(1)))),
@@ -153,8 +177,16 @@ fn bench(c: &mut Criterion) {
     tail_latency(
         "control_step/active_barrier",
         20_000,
+        || (),
+        |()| {
+            black_box(steady_step(&mut steady));
+        },
+    );
+    tail_latency(
+        "control_step/active_barrier_cold",
+        20_000,
         || warm.clone(),
-        |ctrl| {
+        |mut ctrl| {
             black_box(ctrl.step(black_box(&near(1))));
         },
     );
@@ -162,9 +194,15 @@ fn bench(c: &mut Criterion) {
         "control_step/no_barrier",
         20_000,
         || warm_far.clone(),
-        |ctrl| {
+        |mut ctrl| {
             black_box(ctrl.step(black_box(&far(1))));
         },
+    );
+    assert_eq!(
+        steady_step(&mut steady).qp.status,
+        QpStatus::Solved,
+        "case (b) left the barrier after {} ticks",
+        tick.get()
     );
 
     // (c) the bare QP of case (b): 12 rows (6 obstacles), u_n from (b).

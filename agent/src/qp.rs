@@ -58,7 +58,9 @@ pub fn clamp_box(u: &V3, u_max: &V3) -> V3 {
 pub struct SafetyFilter {
     u_max: V3,
     slack_weight: f64,
+    /// For the hard QP (kept solvers) and the relaxed QP; see [`settings`].
     settings: DefaultSettings<f64>,
+    relaxed_settings: DefaultSettings<f64>,
     rows: Vec<Row>,
     /// The rows passed to clarabel (those not implied by the box).
     solve_rows: Vec<Row>,
@@ -66,10 +68,20 @@ pub struct SafetyFilter {
     rowval: Vec<usize>,
     nzval: Vec<f64>,
     b: Vec<f64>,
+    q: Vec<f64>,
+    solvers: Solvers,
 }
 
 /// clarabel settings: quiet, tight tolerances, bounded iterations.
-fn settings() -> DefaultSettings<f64> {
+///
+/// `equilibrate`: clarabel's data scaling. Off for the hard QP, whose
+/// solvers are kept between calls ([`Solvers`]: a kept solver must not
+/// remember the scaling of the first problem it saw); its rows are
+/// normalised instead ([`SafetyFilter::solve`]). On for the relaxed QP
+/// (set up afresh each time: it is the rare path), where the slack's weight
+/// w ≫ 1 needs it: without it clarabel ran out of iterations on two
+/// contradicting rows (`infeasible_against_the_box_goes_relaxed`).
+fn settings(equilibrate: bool) -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .max_iter(100)
@@ -81,7 +93,11 @@ fn settings() -> DefaultSettings<f64> {
         // variable problems; termination is still certified by clarabel's
         // residual tests, and every result is re-checked against the rows.
         .iterative_refinement_enable(false)
+        // Data updates need no presolve and no dropped zeros (and no chordal
+        // decomposition, which needs clarabel's `sdp` feature, not enabled).
         .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .equilibrate_enable(equilibrate)
         .build()
         .unwrap_or_default()
 }
@@ -123,13 +139,16 @@ impl SafetyFilter {
             } else {
                 1e4
             },
-            settings: settings(),
+            settings: settings(false),
+            relaxed_settings: settings(true),
             rows: Vec::with_capacity(16),
             solve_rows: Vec::with_capacity(16),
             colptr: Vec::with_capacity(8),
             rowval: Vec::with_capacity(64),
             nzval: Vec::with_capacity(64),
             b: Vec::with_capacity(32),
+            q: Vec::with_capacity(4),
+            solvers: Solvers::default(),
         }
     }
 
@@ -210,12 +229,25 @@ impl SafetyFilter {
 
     /// One clarabel solve; `relaxed` adds the slack σ. Returns the (box-clamped)
     /// u when clarabel reports Solved/AlmostSolved with a finite result.
+    ///
+    /// Each robust row is divided by |g| (the whole row, σ's coefficient
+    /// included, so the problem is unchanged): the rows reach clarabel with
+    /// unit normals, like the box rows, in place of clarabel's equilibration
+    /// (which is off, see [`Solvers`]).
     fn solve(&mut self, u_n: &V3, relaxed: bool) -> Option<V3> {
         let nr = self.solve_rows.len();
         let n = if relaxed { 4 } else { 3 };
         let nb = 6;
         // Constraint rows: [robust rows (nr)] [box: +u_j, −u_j for j=0..3] [σ ≥ 0]
         let m = nr + nb + usize::from(relaxed);
+        let inv_norm = |r: &Row| {
+            let g = r.g.norm();
+            if g > 0.0 {
+                1.0 / g
+            } else {
+                1.0
+            }
+        };
         self.colptr.clear();
         self.rowval.clear();
         self.nzval.clear();
@@ -224,7 +256,7 @@ impl SafetyFilter {
         for j in 0..3 {
             for (k, r) in self.solve_rows.iter().enumerate() {
                 self.rowval.push(k);
-                self.nzval.push(-r.g[j]);
+                self.nzval.push(-r.g[j] * inv_norm(r));
             }
             self.rowval.push(nr + 2 * j);
             self.nzval.push(1.0);
@@ -233,16 +265,16 @@ impl SafetyFilter {
             self.colptr.push(self.rowval.len());
         }
         if relaxed {
-            for k in 0..nr {
+            for (k, r) in self.solve_rows.iter().enumerate() {
                 self.rowval.push(k);
-                self.nzval.push(-1.0);
+                self.nzval.push(-inv_norm(r));
             }
             self.rowval.push(nr + nb);
             self.nzval.push(-1.0);
             self.colptr.push(self.rowval.len());
         }
         for r in &self.solve_rows {
-            self.b.push(-r.c);
+            self.b.push(-r.c * inv_norm(r));
         }
         for j in 0..3 {
             self.b.push(self.u_max[j]);
@@ -251,37 +283,59 @@ impl SafetyFilter {
         if relaxed {
             self.b.push(0.0);
         }
-        let a = CscMatrix::new(
-            m,
-            n,
-            std::mem::take(&mut self.colptr),
-            std::mem::take(&mut self.rowval),
-            std::mem::take(&mut self.nzval),
-        );
-        let (p, q) = if relaxed {
-            (
-                CscMatrix::new(
-                    4,
-                    4,
-                    vec![0, 1, 2, 3, 4],
-                    vec![0, 1, 2, 3],
-                    vec![2.0, 2.0, 2.0, 2.0 * self.slack_weight],
-                ),
-                vec![-2.0 * u_n.x, -2.0 * u_n.y, -2.0 * u_n.z, 0.0],
-            )
+        self.q.clear();
+        self.q
+            .extend([-2.0 * u_n.x, -2.0 * u_n.y, -2.0 * u_n.z, 0.0]);
+        self.q.truncate(n);
+
+        let mut fresh = None;
+        let slot = if relaxed {
+            &mut fresh
         } else {
-            (
-                CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![2.0, 2.0, 2.0]),
-                vec![-2.0 * u_n.x, -2.0 * u_n.y, -2.0 * u_n.z],
-            )
+            self.solvers.slot(nr)
         };
-        let cones = [NonnegativeConeT(m)];
-        let solver = DefaultSolver::new(&p, &q, &a, &self.b, &cones, self.settings.clone());
-        // Give the buffers back (clarabel keeps its own copy).
-        self.colptr = a.colptr;
-        self.rowval = a.rowval;
-        self.nzval = a.nzval;
-        let mut solver = solver.ok()?;
+        // A kept solver takes the new values in place (same sparsity: the
+        // pattern depends only on nr); a new row count, or an update clarabel
+        // refuses, sets one up.
+        let updated = slot.as_mut().is_some_and(|s| {
+            s.update_A(&self.nzval).is_ok()
+                && s.update_b(&self.b).is_ok()
+                && s.update_q(&self.q).is_ok()
+        });
+        if !updated {
+            let a = CscMatrix::new(
+                m,
+                n,
+                std::mem::take(&mut self.colptr),
+                std::mem::take(&mut self.rowval),
+                std::mem::take(&mut self.nzval),
+            );
+            let (p, settings) = if relaxed {
+                (
+                    CscMatrix::new(
+                        4,
+                        4,
+                        vec![0, 1, 2, 3, 4],
+                        vec![0, 1, 2, 3],
+                        vec![2.0, 2.0, 2.0, 2.0 * self.slack_weight],
+                    ),
+                    &self.relaxed_settings,
+                )
+            } else {
+                (
+                    CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![2.0, 2.0, 2.0]),
+                    &self.settings,
+                )
+            };
+            let cones = [NonnegativeConeT(m)];
+            let solver = DefaultSolver::new(&p, &self.q, &a, &self.b, &cones, settings.clone());
+            // Give the buffers back (clarabel keeps its own copy).
+            self.colptr = a.colptr;
+            self.rowval = a.rowval;
+            self.nzval = a.nzval;
+            *slot = solver.ok();
+        }
+        let solver = slot.as_mut()?;
         solver.solve();
         let sol = &solver.solution;
         if !matches!(
@@ -297,6 +351,49 @@ impl SafetyFilter {
         } else {
             None
         }
+    }
+}
+
+/// The clarabel solvers a [`SafetyFilter`] keeps between calls for the
+/// hard QP, one per number of rows passed to clarabel: a repeat solve only
+/// overwrites the data (`update_A`/`update_b`/`update_q`), which saves
+/// clarabel's setup (allocation, symbolic factorisation) on every tick a
+/// barrier is active.
+///
+/// With clarabel's equilibration off (see [`settings`]) a kept solver has
+/// no memory of earlier problems: its result is bit for bit that of a
+/// freshly set-up one (checked by `kept_solvers_match_fresh_ones`). So the
+/// control law stays a function of its inputs, a restarted agent computes
+/// what an uninterrupted one would, and a clone may start empty.
+#[derive(Default)]
+struct Solvers {
+    by_rows: Vec<Option<DefaultSolver<f64>>>,
+}
+
+impl Solvers {
+    fn slot(&mut self, rows: usize) -> &mut Option<DefaultSolver<f64>> {
+        if self.by_rows.len() <= rows {
+            self.by_rows.resize_with(rows + 1, || None);
+        }
+        &mut self.by_rows[rows]
+    }
+    fn kept(&self) -> usize {
+        self.by_rows.iter().filter(|s| s.is_some()).count()
+    }
+}
+
+impl Clone for Solvers {
+    /// Empty: a kept solver is only a cache (see the type's documentation).
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for Solvers {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Solvers")
+            .field("kept", &self.kept())
+            .finish()
     }
 }
 
@@ -489,6 +586,45 @@ mod tests {
             solved > 50,
             "battery exercised the solver only {solved} times"
         );
+    }
+
+    /// A filter that kept its solvers over a long mixed history (hard and
+    /// relaxed, every row count) answers bit for bit as a fresh filter.
+    #[test]
+    fn kept_solvers_match_fresh_ones() {
+        let mut rng = Lcg::new(77);
+        let mut kept = SafetyFilter::new(V3::repeat(5.0), 1e4);
+        let mut reused = 0;
+        for case in 0..300 {
+            let un = rng.v3(8.0);
+            let nrows = 1 + (rng.unit() * 4.0) as usize;
+            let rows: Vec<Row> = (0..nrows)
+                .map(|_| Row {
+                    g: rng.v3(30.0),
+                    // Mostly feasible, some contradicting the box (relaxed).
+                    c: rng.unit() * 60.0 - 20.0,
+                })
+                .collect();
+            let before = kept.solvers.kept();
+            let a = kept.filter(&un, &rows);
+            let b = SafetyFilter::new(V3::repeat(5.0), 1e4).filter(&un, &rows);
+            assert_eq!(a.report.status, b.report.status, "case {case}");
+            assert_eq!(a.u, b.u, "case {case}: {:?}", a.report);
+            if a.report.status != QpStatus::Skipped && before == kept.solvers.kept() {
+                reused += 1;
+            }
+        }
+        assert!(reused > 100, "only {reused} solves reused a kept solver");
+        // A clone starts with no solvers and answers the same.
+        let mut c = kept.clone();
+        assert!(kept.solvers.kept() > 0);
+        assert_eq!(c.solvers.kept(), 0);
+        let rows = [Row {
+            g: V3::new(1.0, 2.0, 0.5),
+            c: 3.0,
+        }];
+        let un = V3::new(-1.0, 0.0, 0.0);
+        assert_eq!(c.filter(&un, &rows).u, kept.filter(&un, &rows).u);
     }
 
     #[test]
