@@ -302,15 +302,27 @@ type WorldSample = iceoryx2::sample::Sample<ipc::Service, WorldMsg, ()>;
 /// Newest world sample, if any (older ones are dropped: realtime lag).
 /// Replacing the held sample releases the older one (at most two are
 /// borrowed at a time, iceoryx2's default limit).
-fn newest_world(p: &Ports, held: &mut Option<WorldSample>) -> Result<bool> {
+/// Take the newest world into `held`; true if there was one.
+///
+/// `next` (lockstep): the tick that must come next. The plant publishes
+/// world k + 1 only once this agent's command of tick k is in, so once
+/// world `next` is taken nothing newer can be queued and the loop stops
+/// without a further, empty receive. Not after a stall (SIGSTOP, then
+/// SIGCONT; `child::take_continued`): the plant went on without this agent,
+/// and it reads on to the newest world.
+fn newest_world(p: &Ports, held: &mut Option<WorldSample>, next: Option<u64>) -> Result<bool> {
     let mut got = false;
     while let Some(s) = p
         .world
         .receive()
         .map_err(|e| port_err("world receive", e))?
     {
+        let is_next = next == Some(s.tick);
         *held = Some(s);
         got = true;
+        if is_next && !child::take_continued() {
+            break;
+        }
     }
     Ok(got)
 }
@@ -411,7 +423,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     loop {
         // A restarted agent joins a running realtime swarm: the plant
         // accepts it on its READY, so announce before taking a world.
-        if (!cfg.restart || last_ready.is_some()) && newest_world(&ports, &mut held)? {
+        if (!cfg.restart || last_ready.is_some()) && newest_world(&ports, &mut held, None)? {
             break;
         }
         if stop_received(&ports)? {
@@ -470,6 +482,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(ipc_types::MAX_OBSTACLES);
     let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
     let mut leader_latest: Option<LeaderMsg> = None;
+    let mut leader_early: Option<LeaderMsg> = None;
     let mut delay_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut ticks = 0u64;
@@ -489,12 +502,24 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
             delay_ns.push(ipc_types::wait::monotonic_ns().saturating_sub(world.published_ns));
         }
 
-        // Leader of tick k (published before the world), only with a leader edge.
+        // Leader of tick k (published before the world), only with a leader
+        // edge. Read up to tick k, no further: a newer one (realtime, late)
+        // waits in `leader_early` for its own tick.
         let leader = match &ports.leader {
             Some((_, sub)) => {
-                while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
-                    if s.tick <= k {
+                if leader_early.is_some_and(|l| l.tick <= k) {
+                    leader_latest = leader_early.take();
+                }
+                if leader_early.is_none() {
+                    while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
+                        if s.tick > k {
+                            leader_early = Some(*s);
+                            break;
+                        }
                         leader_latest = Some(*s);
+                        if s.tick == k {
+                            break;
+                        }
                     }
                 }
                 leader_latest.map(|l| LeaderView {
@@ -532,6 +557,11 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
                             inbox.receive(nb.id, s.tick, V3::from(s.chi), V3::from(s.zeta));
                         } else {
                             nb.held.push_back(*s);
+                        }
+                        // Nothing behind an estimate of world k − 1 (or later)
+                        // answers before k: stop without an empty receive.
+                        if s.sent_at_or_after(k.saturating_sub(1)) {
+                            break;
                         }
                     }
                     Ok(None) => break,
@@ -728,9 +758,10 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
                 ipc_types::wait::sleep_until_monotonic_ns(w.min(cap));
             }
         }
+        let next = (cfg.mode == Mode::Lockstep).then_some(k + 1);
         let mut backoff = Backoff::new(policy);
         loop {
-            if newest_world(&ports, &mut held)? {
+            if newest_world(&ports, &mut held, next)? {
                 break;
             }
             if backoff.polls() % 16 == 15 && stop_received(&ports)? {

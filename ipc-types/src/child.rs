@@ -47,6 +47,8 @@ impl StopCause {
 }
 
 static SIGNALLED: AtomicBool = AtomicBool::new(false);
+/// Set by SIGCONT: the process was stopped (a `stall`) and resumed.
+static CONTINUED: AtomicBool = AtomicBool::new(false);
 /// 0 = none, else a `StopCause` code set by the stdin watcher.
 static STDIN_STOP: AtomicU8 = AtomicU8::new(0);
 /// Other lines from the orchestrator (commands), and a cheap "any?" flag.
@@ -66,6 +68,18 @@ pub fn take_commands() -> Vec<String> {
 
 extern "C" fn on_term(_sig: libc::c_int) {
     SIGNALLED.store(true, Ordering::SeqCst);
+}
+
+extern "C" fn on_cont(_sig: libc::c_int) {
+    CONTINUED.store(true, Ordering::SeqCst);
+}
+
+/// True (once) if the process was resumed by SIGCONT since the last call:
+/// it was stopped (a `stall`), and its peers went on without it. One atomic
+/// load when it was not.
+#[inline]
+pub fn take_continued() -> bool {
+    CONTINUED.load(Ordering::Relaxed) && CONTINUED.swap(false, Ordering::AcqRel)
 }
 
 /// A pending stop request, if any (cheap: two atomic loads).
@@ -111,6 +125,8 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
     let events = unsafe {
         libc::signal(libc::SIGTERM, on_term as *const () as libc::sighandler_t);
         libc::signal(libc::SIGINT, on_term as *const () as libc::sighandler_t);
+        // A handler does not change what SIGCONT does (the process resumes).
+        libc::signal(libc::SIGCONT, on_cont as *const () as libc::sighandler_t);
         let fd = libc::dup(1);
         if fd < 0 {
             return Err(IpcError::Launch("cannot duplicate stdout".into()));

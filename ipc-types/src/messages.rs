@@ -130,6 +130,15 @@ impl EstimateMsg {
     pub fn answers_before(&self, k: u64) -> bool {
         ((k as u32).wrapping_sub(self.world_tick) as i32) > 0
     }
+
+    /// Was this estimate sent while its sender processed world `k` or a
+    /// newer one? A receiver at world k + 1 can stop reading a neighbour at
+    /// such an estimate: one sender's estimates arrive in order, so none
+    /// queued behind it answers before k + 1 (it takes in the newest usable
+    /// one without a further, empty receive).
+    pub fn sent_at_or_after(&self, k: u64) -> bool {
+        !self.answers_before(k)
+    }
 }
 
 /// Outcome of the agent's safety QP, as a shared-memory code.
@@ -326,6 +335,9 @@ mod tests {
         assert!(e.answers_before(42));
         assert!(!e.answers_before(41));
         assert!(!e.answers_before(40));
+        // A receiver at world 42 stops at the estimate of world 41 (or later).
+        assert!(e.sent_at_or_after(41) && e.sent_at_or_after(40));
+        assert!(!e.sent_at_or_after(42));
         e.set_world_tick(u32::MAX as u64);
         assert!(e.answers_before(u32::MAX as u64 + 1), "wraps");
     }

@@ -238,6 +238,23 @@ fn stall_holds_then_brakes_and_resumes_identically() {
     );
 }
 
+/// A stall shorter than the world queue (8 samples): on SIGCONT the agent
+/// finds the world after its last one still queued and must read on to the
+/// newest (agent/src/main.rs `newest_world`), as the reference does.
+#[test]
+fn a_short_stall_resumes_at_the_newest_world() {
+    let _g = serial();
+    let d = tmp();
+    let sc = with_faults(
+        d.path(),
+        "short-stall",
+        "[[faults]]\nkind = \"stall\"\nagent = 3\nat = 1.0\nduration = 0.004\n",
+    );
+    let (_si, _sm, traj) = reference_and_lockstep(d.path(), &sc, "1.5");
+    let during = statuses_of(&traj, 3, 1000..1010);
+    assert!(during.iter().any(|s| s == "hold"), "{during:?}");
+}
+
 #[test]
 fn delay_drop_and_partition_act_in_the_receivers() {
     let _g = serial();

@@ -119,10 +119,13 @@ struct WorldIn {
 
 impl WorldIn {
     /// Take every pending world, keep the newest; true if there was one.
+    /// `next` (lockstep, as agent/src/main.rs): once that tick is in,
+    /// nothing newer can be queued: stop without an empty receive.
     #[inline]
-    fn poll(&mut self, sub: &Sub<WorldMsg>) -> Result<bool> {
+    fn poll(&mut self, sub: &Sub<WorldMsg>, next: Option<u64>) -> Result<bool> {
         let mut got = false;
         while let Some(s) = sub.receive().map_err(|x| e("world receive", x))? {
+            let is_next = next == Some(s.tick);
             if self.in_place {
                 // Replacing the held sample releases the older one.
                 self.sample = Some(s);
@@ -130,6 +133,9 @@ impl WorldIn {
                 self.copy = *s;
             }
             got = true;
+            if is_next {
+                break;
+            }
         }
         Ok(got)
     }
@@ -441,7 +447,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     let setup = Instant::now();
     let mut backoff = Backoff::new(WaitPolicy::SETUP);
     loop {
-        if w.poll(&world)? {
+        if w.poll(&world, None)? {
             break;
         }
         if stop_received()? {
@@ -476,6 +482,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     }
 
     let mut core = AgentCore::new(i, nbs.len(), cfg.warmup);
+    let mut leader_early: Option<LeaderMsg> = None;
     let tick_len = Duration::from_nanos(cfg.dt_ns);
     let policy = if realtime {
         WaitPolicy::REALTIME_AGENT
@@ -484,16 +491,36 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     };
     loop {
         let started = Instant::now();
+        // As agent/src/main.rs: read the leader up to this tick (a newer
+        // one waits for its own), each neighbour up to its estimate of the
+        // previous world: no empty receives.
+        let k = w.get().tick;
         if let Some((_, sub)) = &leader {
-            while let Some(s) = sub.receive().map_err(|x| e("leader receive", x))? {
-                if s.tick <= w.get().tick {
+            if leader_early.is_some_and(|l| l.tick <= k) {
+                if let Some(l) = leader_early.take() {
+                    core.leader(l);
+                }
+            }
+            if leader_early.is_none() {
+                while let Some(s) = sub.receive().map_err(|x| e("leader receive", x))? {
+                    if s.tick > k {
+                        leader_early = Some(*s);
+                        break;
+                    }
                     core.leader(*s);
+                    if s.tick == k {
+                        break;
+                    }
                 }
             }
         }
         for (slot, (_, sub)) in nb_subs.iter().enumerate() {
             while let Some(s) = sub.receive().map_err(|x| e("estimate receive", x))? {
+                let last = s.est.sent_at_or_after(k.saturating_sub(1));
                 core.estimate(slot, *s);
+                if last {
+                    break;
+                }
             }
         }
         let (mut est, cmd) = core.step(w.get());
@@ -508,7 +535,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         if event {
             let l = wake.as_ref().ok_or_else(|| anyhow!("no wake listener"))?;
             loop {
-                if w.poll(&world)? {
+                if w.poll(&world, None)? {
                     break;
                 }
                 if stop_received()? {
@@ -528,9 +555,10 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
                 std::thread::sleep(due - now - ahead);
             }
         }
+        let next = (!realtime).then_some(k + 1);
         let mut backoff = Backoff::new(policy);
         loop {
-            if w.poll(&world)? {
+            if w.poll(&world, next)? {
                 break;
             }
             if backoff.polls() % 16 == 15 {
