@@ -96,9 +96,10 @@ enum Command {
             default_value = "iceoryx2,iceoryx2-event,uds,in-process"
         )]
         transports: Vec<String>,
-        /// Measurements per point; the one with the median round-trip p50 is reported.
-        #[arg(long, default_value_t = 1)]
-        repeat: usize,
+        /// Measurements per point; the one with the median round-trip p50 is
+        /// reported (default 1; with --scenario: pairs of runs, default 3).
+        #[arg(long)]
+        repeat: Option<usize>,
         /// Ticks of a realtime measurement (at most --ticks).
         #[arg(long, default_value_t = 5000)]
         realtime_ticks: u64,
@@ -109,6 +110,21 @@ enum Command {
         /// No progress lines.
         #[arg(long, short)]
         quiet: bool,
+        /// Instead of the transport sweep: run this scenario `--in-process`
+        /// and in lockstep, alternated --repeat times (default 3), and report
+        /// wall times, the ratio of their medians and whether the
+        /// trajectories are identical (whole.json, whole.md).
+        #[arg(long, conflicts_with_all = ["agents", "ticks", "modes", "transports", "realtime_ticks", "pin"])]
+        scenario: Option<PathBuf>,
+        /// With --scenario: override the scenario's duration (seconds).
+        #[arg(long, requires = "scenario")]
+        duration: Option<f64>,
+        /// With --scenario: override one value of the scenario file (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE", requires = "scenario")]
+        set: Vec<scenario::Override>,
+        /// With --scenario: keep every run's directory under OUT/runs.
+        #[arg(long, requires = "scenario")]
+        keep_runs: bool,
     },
     /// One process of a benchmark (started by `bench`, configured on stdin).
     #[command(hide = true)]
@@ -282,7 +298,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             realtime_ticks,
             pin,
             quiet,
+            scenario: whole_scenario,
+            duration,
+            set,
+            keep_runs,
         } => {
+            if let Some(path) = whole_scenario {
+                return bench_whole(&path, duration, &set, repeat, out, keep_runs, quiet);
+            }
             use orchestrator::bench::{BenchExtras, BenchMode, Pin, Transport};
             let mut extras = BenchExtras::from_env()?;
             extras.modes = modes
@@ -300,7 +323,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     })
                 })
                 .collect::<Result<_>>()?;
-            extras.repeat = repeat.clamp(1, 99);
+            extras.repeat = repeat.unwrap_or(1).clamp(1, 99);
             extras.realtime_ticks = realtime_ticks.max(10);
             extras.pin = Pin::parse(&pin)
                 .with_context(|| format!("--pin: {pin:?} is not {}", Pin::NAMES))?;
@@ -383,6 +406,67 @@ fn run(cli: Cli) -> Result<ExitCode> {
             up(&s, &dir, in_process, placement, !no_figures, quiet)
         }
     }
+}
+
+/// `bench --scenario`: whole runs, in-process against lockstep.
+fn bench_whole(
+    path: &std::path::Path,
+    duration: Option<f64>,
+    set: &[scenario::Override],
+    repeat: Option<usize>,
+    out: Option<PathBuf>,
+    keep_runs: bool,
+    quiet: bool,
+) -> Result<ExitCode> {
+    use orchestrator::bench::whole;
+    let mut s = scenario::load_with(path, set)?;
+    if let Some(d) = duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds, got {d}"
+        );
+        s.duration = d;
+    }
+    let repeat = repeat.unwrap_or(3);
+    anyhow::ensure!(
+        (1..=99).contains(&repeat),
+        "--repeat: 1..=99 pairs of runs, got {repeat}"
+    );
+    let out_dir = out.unwrap_or_else(|| rundir::default_dir(&format!("bench-{}", s.name)));
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    if out_dir.join("whole.json").exists() {
+        anyhow::bail!(
+            "{} already holds a comparison (whole.json exists); choose another --out",
+            out_dir.display()
+        );
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    let command = std::env::args()
+        .map(|a| if a.contains(' ') { format!("{a:?}") } else { a })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let report = whole::run(
+        &whole::WholeOptions {
+            scenario: &s,
+            command,
+            repeat,
+            out_dir: out_dir.clone(),
+            keep_runs,
+            quiet,
+        },
+        &stop,
+    )?;
+    let md = whole::write_all(&out_dir, &report)?;
+    print!("{md}");
+    println!("wrote {}", out_dir.display());
+    Ok(if report.identical {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn progress_bar(total: u64, quiet: bool) -> ProgressBar {

@@ -42,14 +42,13 @@ fn shm_files_of(pid: u32) -> Vec<String> {
     v
 }
 
-#[test]
-fn tiny_bench_writes_a_valid_report_and_cleans_up() {
-    let out = tempfile::tempdir().expect("temp dir");
+/// Run `orchestrator <args> --out <out>` to its end (at most 180 s);
+/// returns its pid. Panics with its stderr when it fails.
+fn run_to_end(args: &[&str], out: &Path) -> u32 {
     let mut child = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
-        .args([
-            "bench", "--agents", "1,2", "--ticks", "500", "--modes", "lockstep", "--quiet", "--out",
-        ])
-        .arg(out.path())
+        .args(args)
+        .arg("--out")
+        .arg(out)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -63,7 +62,7 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
         if Instant::now() > deadline {
             let _ = child.kill();
             let _ = child.wait();
-            panic!("orchestrator bench did not finish within 180 s");
+            panic!("orchestrator {args:?} did not finish within 180 s");
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -74,7 +73,19 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     }
     assert!(
         status.success(),
-        "orchestrator bench failed: {status}\n{err}"
+        "orchestrator {args:?} failed: {status}\n{err}"
+    );
+    pid
+}
+
+#[test]
+fn tiny_bench_writes_a_valid_report_and_cleans_up() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let pid = run_to_end(
+        &[
+            "bench", "--agents", "1,2", "--ticks", "500", "--modes", "lockstep", "--quiet",
+        ],
+        out.path(),
     );
 
     let text = std::fs::read_to_string(out.path().join("bench.json")).expect("bench.json");
@@ -137,4 +148,50 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     let left = shm_files_of(pid);
     assert!(left.is_empty(), "files of the run left behind: {left:?}");
     assert!(Path::new("/dev/shm").exists());
+}
+
+/// `bench --scenario`: two short whole runs of the paper scenario (one in
+/// process, one in lockstep), compared; the runs' directories are removed,
+/// nothing of the lockstep run is left in shared memory.
+#[test]
+fn whole_run_comparison_of_a_short_paper_run() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper.toml");
+    let pid = run_to_end(
+        &[
+            "bench",
+            "--scenario",
+            paper,
+            "--duration",
+            "0.5",
+            "--repeat",
+            "1",
+            "--quiet",
+        ],
+        out.path(),
+    );
+    let text = std::fs::read_to_string(out.path().join("whole.json")).expect("whole.json");
+    let doc: Value = serde_json::from_str(&text).expect("whole.json is JSON");
+    assert_eq!(doc["scenario"], "paper");
+    assert_eq!(doc["ticks"], 500);
+    assert_eq!(doc["identical"], true, "{doc:#}");
+    let runs = doc["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2, "{doc:#}");
+    let modes: Vec<&str> = runs.iter().filter_map(|r| r["mode"].as_str()).collect();
+    assert_eq!(modes, ["in-process", "lockstep"]);
+    for r in runs {
+        assert!(r["wall_s"].as_f64().is_some_and(|w| w > 0.0), "{r}");
+    }
+    let ratio = doc["ratio"].as_f64().expect("ratio");
+    let expect =
+        runs[1]["wall_s"].as_f64().unwrap_or(0.0) / runs[0]["wall_s"].as_f64().unwrap_or(1.0);
+    assert!(
+        (ratio - expect).abs() < 1e-9 * expect,
+        "{ratio} vs {expect}"
+    );
+    let md = std::fs::read_to_string(out.path().join("whole.md")).expect("whole.md");
+    assert!(md.contains("| 1 |") && md.contains("identical"), "{md}");
+    assert!(!out.path().join("runs").exists(), "run directories kept");
+    let left = shm_files_of(pid);
+    assert!(left.is_empty(), "files of the run left behind: {left:?}");
 }

@@ -457,28 +457,5 @@ fn realtime_30s_at_1khz_misses_at_most_0_1_percent() {
     assert!(missed <= 30, "missed {missed} of 30000 ticks (> 0.1 %)");
 }
 
-/// The acceptance figure: the full paper scenario in lockstep within 2x the
-/// wall time of --in-process. Opt-in (takes tens of seconds).
-#[test]
-#[ignore]
-fn lockstep_paper_within_twice_the_in_process_wall_time() {
-    let _g = serial();
-    let d = tmp();
-    let t = Instant::now();
-    let mut i = Orch::up(&paper(), &d.path().join("inproc"), &["--in-process"]);
-    assert!(i.wait(Duration::from_secs(600)).success());
-    let t_in = t.elapsed();
-    let t = Instant::now();
-    let mut m = Orch::up(&paper(), &d.path().join("multi"), &["--mode", "lockstep"]);
-    let s = assert_completed(&mut m, 4);
-    let t_multi = t.elapsed();
-    eprintln!(
-        "in-process {t_in:?}, lockstep {t_multi:?}, latency {}",
-        s["ticks"]["latency_us"]
-    );
-    assert!(i.trajectory() == m.trajectory());
-    assert!(
-        t_multi <= 2 * t_in,
-        "lockstep {t_multi:?} > 2 x in-process {t_in:?}"
-    );
-}
+// The wall-time figure (lockstep within 2x of --in-process) is measured by
+// `orchestrator bench --scenario scenarios/paper.toml`, not by a timed test.

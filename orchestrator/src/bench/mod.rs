@@ -48,6 +48,7 @@ pub mod proto;
 mod report;
 mod spawn;
 mod uds;
+pub mod whole;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;

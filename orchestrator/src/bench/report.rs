@@ -62,7 +62,7 @@ impl Machine {
         }
     }
 
-    fn one_line(&self) -> String {
+    pub(super) fn one_line(&self) -> String {
         format!(
             "{} vCPU {}, {:.1} GiB, Linux {} ({})",
             self.cpus, self.model, self.memory_gib, self.kernel, self.os
