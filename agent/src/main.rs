@@ -712,7 +712,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
                 active_rows: out.qp.active_rows,
                 rows: out.qp.rows,
                 flags: if stale { command_flags::STALE } else { 0 },
-                _reserved: 0,
+                cpu: ipc_types::wait::current_cpu_tag(),
                 step_ns: elapsed,
             })
             .map_err(|e| port_err("command send", e))?;

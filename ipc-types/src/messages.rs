@@ -191,7 +191,10 @@ pub struct CommandMsg {
     pub rows: u32,
     /// Bits of [`command_flags`].
     pub flags: u32,
-    pub _reserved: u32,
+    /// The CPU the agent computed this tick on, plus one (0: not known):
+    /// lets the lockstep plant spin instead of yield while every agent still
+    /// computing is on another core ([`crate::wait::others_only`]).
+    pub cpu: u32,
     /// Wall time of the whole controller step in the agent, ns.
     pub step_ns: u64,
 }

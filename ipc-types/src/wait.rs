@@ -89,6 +89,36 @@ impl Backoff {
     }
 }
 
+/// The CPU this thread runs on now, plus one (0: not known), as carried in
+/// [`crate::CommandMsg::cpu`]. `sched_getcpu(3)`: a vDSO read, no syscall.
+#[inline]
+pub fn current_cpu_tag() -> u32 {
+    // SAFETY: sched_getcpu has no preconditions.
+    let c = unsafe { libc::sched_getcpu() };
+    if c >= 0 {
+        c as u32 + 1
+    } else {
+        0
+    }
+}
+
+/// Lockstep plant, after a poll that left commands outstanding: true when
+/// every agent still computing last ran on another CPU than `mine` (tags as
+/// in [`current_cpu_tag`]; an unknown tag counts as this CPU). Yielding
+/// would then only hand this core to agents that have answered and can do
+/// nothing but poll (a full round of empty turns, ~1 µs each, measured at
+/// +11 µs per such tick with 16 agents): the plant spins instead
+/// ([`SPIN_BUDGET`]).
+#[inline]
+pub fn others_only(mine: u32, outstanding: impl IntoIterator<Item = u32>) -> bool {
+    mine != 0 && outstanding.into_iter().all(|c| c != 0 && c != mine)
+}
+
+/// How long per tick a lockstep plant may spin under [`others_only`]
+/// before it yields again (bounds the waste when an agent on another core
+/// is slow or stopped).
+pub const SPIN_BUDGET: Duration = Duration::from_micros(50);
+
 /// CLOCK_MONOTONIC in nanoseconds (the same clock in every process, so
 /// timestamps can be compared across processes).
 #[inline]
@@ -222,6 +252,17 @@ mod tests {
         // A stamp before k·dt cannot anchor (would underflow).
         s.observe(u64::MAX / 2, 3);
         assert_eq!(s.due_ns(0), Some(5_050_000));
+    }
+
+    #[test]
+    fn spinning_only_when_every_outstanding_agent_is_elsewhere() {
+        assert!(others_only(1, [2, 2]));
+        assert!(!others_only(1, [2, 1]), "one shares the plant's core");
+        assert!(!others_only(1, [2, 0]), "unknown counts as this core");
+        assert!(!others_only(0, [2]), "the plant's own CPU unknown");
+        assert!(others_only(3, []), "nothing outstanding");
+        let t = current_cpu_tag();
+        assert!(t >= 1, "sched_getcpu works here");
     }
 
     #[test]

@@ -431,6 +431,8 @@ struct AgentState {
     tick_msg: Option<CommandMsg>,
     /// When (wall) the newest message arrived.
     last_seen: Instant,
+    /// [`CommandMsg::cpu`] of the newest message: where it computes.
+    cpu: u32,
 }
 
 impl AgentState {
@@ -667,6 +669,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
             latest: None,
             tick_msg: None,
             last_seen: Instant::now(),
+            cpu: 0,
         })
         .collect();
     let stats = Stats {
@@ -803,6 +806,7 @@ fn drain_commands(
                 continue;
             }
             a.last_seen = Instant::now();
+            a.cpu = c.cpu;
             let in_order = a.latest.is_none_or(|l| c.tick > l.tick);
             let current = tracks.back().map(|t| t.tick);
             let for_tick = if ooo_wait && a.ooo {
@@ -1332,10 +1336,29 @@ fn lockstep(
         let mut last_proc_check = Instant::now();
         // No agent can have answered a world just published: yield first.
         backoff.idle_sleep();
+        let mine = wait::current_cpu_tag();
+        let mut spin_until: Option<Instant> = None;
         loop {
             drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, true)?;
             if tracks[0].remaining == 0 {
                 break;
+            }
+            // Only agents on other cores still computing: spin, don't yield
+            // (`wait::others_only`), within the tick's budget.
+            let others = wait::others_only(
+                mine,
+                rt.agents
+                    .iter()
+                    .zip(&tracks[0].got)
+                    .filter(|(a, got)| a.expected() && !**got)
+                    .map(|(a, _)| a.cpu),
+            );
+            if others {
+                let until = *spin_until.get_or_insert_with(|| Instant::now() + wait::SPIN_BUDGET);
+                if Instant::now() < until {
+                    std::hint::spin_loop();
+                    continue;
+                }
             }
             if let Err(c) = rt.live.check() {
                 return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));

@@ -208,6 +208,8 @@ impl AgentCore {
         let c1 = now_ns();
         let step = c1.saturating_sub(c0);
         cmd.step_ns = step;
+        // As agent/src/main.rs: where this agent computes, for the plant's wait.
+        cmd.cpu = ipc_types::wait::current_cpu_tag();
         if k >= self.warmup {
             let _ = self.compute.record(step.max(1));
         }

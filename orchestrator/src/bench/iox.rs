@@ -255,7 +255,14 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     // command per tick, so the plant stops reading an agent once its command
     // for that tick is in (no further, empty receive) and skips it on later
     // polls: a poll costs one receive per agent still computing.
-    let drain = |tracks: &mut Tracks, msg: &mut WorldMsg, waiting_for: Option<u64>| -> Result<()> {
+    // The CPU each agent last computed on (`CommandMsg::cpu`), for the
+    // lockstep wait (as plant/src/main.rs).
+    let mut cpus = vec![0u32; n];
+    let drain = |tracks: &mut Tracks,
+                 msg: &mut WorldMsg,
+                 cpus: &mut [u32],
+                 waiting_for: Option<u64>|
+     -> Result<()> {
         for (i, sub) in commands.iter().enumerate() {
             if waiting_for.is_some_and(|k| tracks.answered(k, i)) {
                 continue;
@@ -263,6 +270,9 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             while let Some(s) = sub.receive().map_err(|x| e("command receive", x))? {
                 let c: CommandMsg = *s;
                 drop(s);
+                if let Some(slot) = cpus.get_mut(c.agent as usize) {
+                    *slot = c.cpu;
+                }
                 tracks.command(&c, now_ns());
                 proto::apply_command(msg, &c, dt);
                 if waiting_for.is_some_and(|k| tracks.answered(k, i)) {
@@ -298,10 +308,26 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
             // No agent can have answered a world just published: yield first.
             backoff.idle_sleep();
+            let mine = wait::current_cpu_tag();
+            let mut spin_until: Option<Instant> = None;
             loop {
-                drain(&mut tracks, &mut msg, Some(k))?;
+                drain(&mut tracks, &mut msg, &mut cpus, Some(k))?;
                 if tracks.outstanding(k) == 0 {
                     break;
+                }
+                // As plant/src/main.rs: only agents on other cores still
+                // computing: spin, don't yield, within the tick's budget.
+                let others = wait::others_only(
+                    mine,
+                    (0..n).filter(|&i| !tracks.answered(k, i)).map(|i| cpus[i]),
+                );
+                if others && !event {
+                    let until =
+                        *spin_until.get_or_insert_with(|| Instant::now() + wait::SPIN_BUDGET);
+                    if Instant::now() < until {
+                        std::hint::spin_loop();
+                        continue;
+                    }
                 }
                 match &cmd_wake {
                     Some(l) => {
@@ -327,7 +353,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                 nap: Duration::from_micros(40),
             });
             loop {
-                drain(&mut tracks, &mut msg, None)?;
+                drain(&mut tracks, &mut msg, &mut cpus, None)?;
                 let now = Instant::now();
                 if now + Duration::from_micros(30) >= next {
                     break;
@@ -342,7 +368,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                     None => backoff.idle(|nap| std::thread::sleep(nap.min(left))),
                 }
             }
-            drain(&mut tracks, &mut msg, None)?;
+            drain(&mut tracks, &mut msg, &mut cpus, None)?;
             tracks.deadline(k);
             watch.check()?;
         }
