@@ -34,11 +34,12 @@ use std::path::Path;
 /// `FILE:LINE:COL: FIELD: MESSAGE` (line and column 1-based).
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("{file}: cannot read: {source}")]
+    /// The message includes the I/O error's (not exposed as `source()` as
+    /// well, so an `anyhow` chain does not print it twice).
+    #[error("{file}: cannot read: {reason}")]
     Io {
         file: String,
-        #[source]
-        source: std::io::Error,
+        reason: std::io::Error,
     },
     /// Malformed TOML, unknown key, wrong type.
     #[error("{file}:{line}:{column}: {field}: {message}")]
@@ -62,9 +63,9 @@ pub enum ScenarioError {
 
 /// Read, parse and validate the scenario file at `path`.
 pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+    let text = std::fs::read_to_string(path).map_err(|reason| ScenarioError::Io {
         file: path.display().to_string(),
-        source,
+        reason,
     })?;
     parse(&text, &path.display().to_string())
 }
@@ -76,9 +77,9 @@ pub fn load_with(path: &Path, overrides: &[Override]) -> Result<Scenario, Scenar
         return load(path);
     }
     let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+    let text = std::fs::read_to_string(path).map_err(|reason| ScenarioError::Io {
         file: origin.clone(),
-        source,
+        reason,
     })?;
     let edited = overrides::apply(&text, &origin, overrides)?;
     parse(&edited, &origin)
