@@ -69,6 +69,8 @@ pub struct SafetyFilter {
     nzval: Vec<f64>,
     b: Vec<f64>,
     q: Vec<f64>,
+    /// 1/|g| of each row of `solve_rows` (the row normalisation).
+    inv_norms: Vec<f64>,
     solvers: Solvers,
 }
 
@@ -148,6 +150,7 @@ impl SafetyFilter {
             nzval: Vec::with_capacity(64),
             b: Vec::with_capacity(32),
             q: Vec::with_capacity(4),
+            inv_norms: Vec::with_capacity(16),
             solvers: Solvers::default(),
         }
     }
@@ -240,23 +243,25 @@ impl SafetyFilter {
         let nb = 6;
         // Constraint rows: [robust rows (nr)] [box: +u_j, −u_j for j=0..3] [σ ≥ 0]
         let m = nr + nb + usize::from(relaxed);
-        let inv_norm = |r: &Row| {
+        // 1/|g| of each row, once.
+        self.inv_norms.clear();
+        self.inv_norms.extend(self.solve_rows.iter().map(|r| {
             let g = r.g.norm();
             if g > 0.0 {
                 1.0 / g
             } else {
                 1.0
             }
-        };
+        }));
         self.colptr.clear();
         self.rowval.clear();
         self.nzval.clear();
         self.b.clear();
         self.colptr.push(0);
         for j in 0..3 {
-            for (k, r) in self.solve_rows.iter().enumerate() {
+            for (k, (r, s)) in self.solve_rows.iter().zip(&self.inv_norms).enumerate() {
                 self.rowval.push(k);
-                self.nzval.push(-r.g[j] * inv_norm(r));
+                self.nzval.push(-r.g[j] * s);
             }
             self.rowval.push(nr + 2 * j);
             self.nzval.push(1.0);
@@ -265,16 +270,16 @@ impl SafetyFilter {
             self.colptr.push(self.rowval.len());
         }
         if relaxed {
-            for (k, r) in self.solve_rows.iter().enumerate() {
+            for (k, s) in self.inv_norms.iter().enumerate() {
                 self.rowval.push(k);
-                self.nzval.push(-inv_norm(r));
+                self.nzval.push(-s);
             }
             self.rowval.push(nr + nb);
             self.nzval.push(-1.0);
             self.colptr.push(self.rowval.len());
         }
-        for r in &self.solve_rows {
-            self.b.push(-r.c * inv_norm(r));
+        for (r, s) in self.solve_rows.iter().zip(&self.inv_norms) {
+            self.b.push(-r.c * s);
         }
         for j in 0..3 {
             self.b.push(self.u_max[j]);

@@ -119,6 +119,30 @@ pub fn others_only(mine: u32, outstanding: impl IntoIterator<Item = u32>) -> boo
 /// is slow or stopped).
 pub const SPIN_BUDGET: Duration = Duration::from_micros(50);
 
+/// The spinning allowance of one tick's wait: [`SPIN_BUDGET`] from the
+/// first time it is asked.
+#[derive(Debug, Default)]
+pub struct SpinBudget {
+    until: Option<Instant>,
+}
+
+impl SpinBudget {
+    /// Spin once (a CPU pause) if the budget is not used up; returns
+    /// whether it did (the caller polls again), else the caller yields.
+    #[inline]
+    pub fn spin(&mut self) -> bool {
+        let until = *self
+            .until
+            .get_or_insert_with(|| Instant::now() + SPIN_BUDGET);
+        if Instant::now() < until {
+            std::hint::spin_loop();
+            true
+        } else {
+            false
+        }
+    }
+}
+
 /// CLOCK_MONOTONIC in nanoseconds (the same clock in every process, so
 /// timestamps can be compared across processes).
 #[inline]
@@ -263,6 +287,14 @@ mod tests {
         assert!(others_only(3, []), "nothing outstanding");
         let t = current_cpu_tag();
         assert!(t >= 1, "sched_getcpu works here");
+        let mut b = SpinBudget::default();
+        let t0 = Instant::now();
+        let mut spins = 0u64;
+        while b.spin() {
+            spins += 1;
+        }
+        assert!(spins > 0 && t0.elapsed() >= SPIN_BUDGET);
+        assert!(!b.spin(), "a used-up budget stays used up");
     }
 
     #[test]

@@ -1337,7 +1337,7 @@ fn lockstep(
         // No agent can have answered a world just published: yield first.
         backoff.idle_sleep();
         let mine = wait::current_cpu_tag();
-        let mut spin_until: Option<Instant> = None;
+        let mut spin = wait::SpinBudget::default();
         loop {
             drain_commands(rt.ports, &mut rt.agents, &mut tracks, &mut rt.stats, true)?;
             if tracks[0].remaining == 0 {
@@ -1353,12 +1353,8 @@ fn lockstep(
                     .filter(|(a, got)| a.expected() && !**got)
                     .map(|(a, _)| a.cpu),
             );
-            if others {
-                let until = *spin_until.get_or_insert_with(|| Instant::now() + wait::SPIN_BUDGET);
-                if Instant::now() < until {
-                    std::hint::spin_loop();
-                    continue;
-                }
+            if others && spin.spin() {
+                continue;
             }
             if let Err(c) = rt.live.check() {
                 return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));

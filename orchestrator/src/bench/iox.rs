@@ -309,7 +309,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
             // No agent can have answered a world just published: yield first.
             backoff.idle_sleep();
             let mine = wait::current_cpu_tag();
-            let mut spin_until: Option<Instant> = None;
+            let mut spin = wait::SpinBudget::default();
             loop {
                 drain(&mut tracks, &mut msg, &mut cpus, Some(k))?;
                 if tracks.outstanding(k) == 0 {
@@ -321,13 +321,8 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                     mine,
                     (0..n).filter(|&i| !tracks.answered(k, i)).map(|i| cpus[i]),
                 );
-                if others && !event {
-                    let until =
-                        *spin_until.get_or_insert_with(|| Instant::now() + wait::SPIN_BUDGET);
-                    if Instant::now() < until {
-                        std::hint::spin_loop();
-                        continue;
-                    }
+                if others && !event && spin.spin() {
+                    continue;
                 }
                 match &cmd_wake {
                     Some(l) => {
