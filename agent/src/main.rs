@@ -482,7 +482,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut all_obstacles: Vec<ObstacleView> = Vec::with_capacity(ipc_types::MAX_OBSTACLES);
     let mut all_peers: Vec<PeerView> = Vec::with_capacity(n);
     let mut leader_latest: Option<LeaderMsg> = None;
-    let mut leader_early: Option<LeaderMsg> = None;
+    let mut leader_reader = ipc_types::LeaderReader::default();
     let mut delay_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut step_ns: Vec<u64> = Vec::with_capacity(sc.ticks().min(4_000_000) as usize);
     let mut ticks = 0u64;
@@ -503,25 +503,18 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         }
 
         // Leader of tick k (published before the world), only with a leader
-        // edge. Read up to tick k, no further: a newer one (realtime, late)
-        // waits in `leader_early` for its own tick.
+        // edge: up to tick k, no further (`ipc_types::LeaderReader`).
         let leader = match &ports.leader {
             Some((_, sub)) => {
-                if leader_early.is_some_and(|l| l.tick <= k) {
-                    leader_latest = leader_early.take();
-                }
-                if leader_early.is_none() {
-                    while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
-                        if s.tick > k {
-                            leader_early = Some(*s);
-                            break;
-                        }
-                        leader_latest = Some(*s);
-                        if s.tick == k {
-                            break;
-                        }
-                    }
-                }
+                leader_reader.read(
+                    k,
+                    || {
+                        sub.receive()
+                            .map(|s| s.map(|s| *s))
+                            .map_err(|e| port_err("leader receive", e))
+                    },
+                    |l| leader_latest = Some(l),
+                )?;
                 leader_latest.map(|l| LeaderView {
                     p: V3::from(l.p),
                     v: V3::from(l.v),

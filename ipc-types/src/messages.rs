@@ -98,6 +98,44 @@ pub struct LeaderMsg {
     pub a: [f64; 3],
 }
 
+/// An agent's reading of the leader queue (one sample per tick, in order):
+/// at world k it takes the samples up to tick k and stops there; a newer
+/// one (a late agent in realtime) is held back for its own tick. No empty
+/// receive once tick k is in.
+#[derive(Debug, Default)]
+pub struct LeaderReader {
+    early: Option<LeaderMsg>,
+}
+
+impl LeaderReader {
+    /// Hand `take` every sample of tick ≤ `k`, oldest first; `next` is the
+    /// subscriber's receive.
+    pub fn read<E>(
+        &mut self,
+        k: u64,
+        mut next: impl FnMut() -> Result<Option<LeaderMsg>, E>,
+        mut take: impl FnMut(LeaderMsg),
+    ) -> Result<(), E> {
+        if let Some(l) = self.early.take_if(|l| l.tick <= k) {
+            take(l);
+        }
+        if self.early.is_some() {
+            return Ok(());
+        }
+        while let Some(l) = next()? {
+            if l.tick > k {
+                self.early = Some(l);
+                break;
+            }
+            take(l);
+            if l.tick == k {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Follower `agent`'s estimate (χ_i, ς_i) of the leader's position and
 /// velocity after its observer update (16) at tick `tick`; on
 /// `<run>/estimate/<agent>`, read by its graph neighbours at tick `tick + 1`.
@@ -343,6 +381,36 @@ mod tests {
         assert!(!e.sent_at_or_after(42));
         e.set_world_tick(u32::MAX as u64);
         assert!(e.answers_before(u32::MAX as u64 + 1), "wraps");
+    }
+
+    #[test]
+    fn leader_reader_stops_at_the_tick_and_holds_a_newer_one() {
+        let at = |tick| LeaderMsg {
+            tick,
+            ..Default::default()
+        };
+        let mut queue: std::collections::VecDeque<LeaderMsg> = [3, 4, 5, 7].map(at).into();
+        let mut calls = 0;
+        let mut r = LeaderReader::default();
+        let mut got = Vec::new();
+        let mut read = |r: &mut LeaderReader, k, got: &mut Vec<u64>, calls: &mut u32| {
+            r.read::<()>(
+                k,
+                || {
+                    *calls += 1;
+                    Ok(queue.pop_front())
+                },
+                |l| got.push(l.tick),
+            )
+        };
+        read(&mut r, 4, &mut got, &mut calls).unwrap();
+        assert_eq!((got.as_slice(), calls), (&[3, 4][..], 2), "stops at tick 4");
+        read(&mut r, 6, &mut got, &mut calls).unwrap();
+        assert_eq!(got, [3, 4, 5], "7 is held back");
+        read(&mut r, 6, &mut got, &mut calls).unwrap();
+        assert_eq!((got.len(), calls), (3, 4), "held: no receive");
+        read(&mut r, 7, &mut got, &mut calls).unwrap();
+        assert_eq!(*got.last().unwrap(), 7);
     }
 
     #[test]

@@ -503,7 +503,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     }
 
     let mut core = AgentCore::new(i, nbs.len(), cfg.warmup);
-    let mut leader_early: Option<LeaderMsg> = None;
+    let mut leader_reader = ipc_types::LeaderReader::default();
     let tick_len = Duration::from_nanos(cfg.dt_ns);
     let policy = if realtime {
         WaitPolicy::REALTIME_AGENT
@@ -517,23 +517,15 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         // previous world: no empty receives.
         let k = w.get().tick;
         if let Some((_, sub)) = &leader {
-            if leader_early.is_some_and(|l| l.tick <= k) {
-                if let Some(l) = leader_early.take() {
-                    core.leader(l);
-                }
-            }
-            if leader_early.is_none() {
-                while let Some(s) = sub.receive().map_err(|x| e("leader receive", x))? {
-                    if s.tick > k {
-                        leader_early = Some(*s);
-                        break;
-                    }
-                    core.leader(*s);
-                    if s.tick == k {
-                        break;
-                    }
-                }
-            }
+            leader_reader.read(
+                k,
+                || {
+                    sub.receive()
+                        .map(|s| s.map(|s| *s))
+                        .map_err(|x| e("leader receive", x))
+                },
+                |l| core.leader(l),
+            )?;
         }
         for (slot, (_, sub)) in nb_subs.iter().enumerate() {
             while let Some(s) = sub.receive().map_err(|x| e("estimate receive", x))? {
