@@ -144,6 +144,17 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
     std::thread::Builder::new()
         .name("stdin-watch".into())
         .spawn(|| {
+            // SIGCONT's handler must run on the main thread: a resumed
+            // process's threads all continue at once, and were the handler
+            // to run here the main thread could take a world before the
+            // flag is set (`take_continued`; seen as a rare stall mismatch).
+            // SAFETY: a signal set on the stack, this thread's own mask.
+            unsafe {
+                let mut set: libc::sigset_t = std::mem::zeroed();
+                libc::sigemptyset(&mut set);
+                libc::sigaddset(&mut set, libc::SIGCONT);
+                libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+            }
             let stdin = std::io::stdin();
             let mut lines = stdin.lock();
             let mut line = String::new();
