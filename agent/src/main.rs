@@ -753,6 +753,12 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
         }
         let next = (cfg.mode == Mode::Lockstep).then_some(k + 1);
         let mut backoff = Backoff::new(policy);
+        if next.is_some() {
+            // Lockstep: world k+1 needs this command first, so a poll now
+            // finds nothing; hand the core to a peer before the first poll
+            // (returns at once when no other process wants this core).
+            ipc_types::wait::yield_now();
+        }
         loop {
             if newest_world(&ports, &mut held, next)? {
                 break;

@@ -71,6 +71,16 @@ impl RunIds {
     /// The iceoryx2 configuration every process of this run uses.
     pub fn iox_config(&self) -> Result<Config, IpcError> {
         let mut cfg = Config::default();
+        // A subscriber keeps this many slots for publishers that went away
+        // with samples still queued (iceoryx2's default is 128) and walks
+        // all of them on every receive: an empty receive cost 85 ns with
+        // 128, 41 ns with 4 (measured in one process). Publishers leave a
+        // run only when an agent is killed or restarted, and a slot is held
+        // only while the departed publisher's samples are unread; iceoryx2
+        // wants at least the subscriber's 2 borrowable samples.
+        cfg.defaults
+            .publish_subscribe
+            .subscriber_expired_connection_buffer = 4;
         cfg.global.prefix =
             FileName::new(self.iox_prefix.as_bytes()).map_err(|e| IpcError::Config {
                 message: format!("prefix {:?}: {e:?}", self.iox_prefix),

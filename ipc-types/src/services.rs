@@ -19,7 +19,9 @@
 //! ports (iceoryx2's defaults are 8 subscribers, 2 publishers, 20 nodes):
 //! a publisher walks every subscriber slot of its service on each send, so
 //! slots for 64 followers in a 16-follower run cost ~0.25 µs per estimate
-//! sent (measured with `orchestrator bench`).
+//! sent (measured with `orchestrator bench`), and a subscriber walks its
+//! slots for departed publishers on each receive
+//! ([`crate::RunIds::iox_config`] keeps 4 of them).
 
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -37,8 +39,9 @@ pub type PubSub<T> = PubSubFactory<ipc::Service, T, ()>;
 /// An event service of this project.
 pub type Event = EventFactory<ipc::Service>;
 
-/// Room for monitoring tools on top of the followers and the plant.
-const SPARE_PORTS: usize = 8;
+/// Room for monitoring tools (e.g. `iox2`) on top of the followers and the
+/// plant. Every slot is walked by each send, used or not: kept small.
+const SPARE_PORTS: usize = 2;
 
 /// The service names of one run, and the number of followers every
 /// service is sized for.

@@ -190,7 +190,45 @@ enum Command {
     },
 }
 
+/// glibc registers a restartable-sequences (rseq) area for every thread,
+/// and the kernel rewrites it each time it switches a thread in: 60–90 ns
+/// per context switch here (a `sched_yield` ping-pong between two processes
+/// on one core: 0.65 → 0.59 µs per switch without it). A lockstep tick
+/// switches processes several times per core, so the orchestrator restarts
+/// itself once with `glibc.pthread.rseq=0`. The plant and the agents inherit
+/// it, and so does the in-process reference (same process), so side-by-side
+/// comparisons stay fair. Nothing in this workspace uses rseq
+/// (`sched_getcpu` falls back to the vDSO). An explicit
+/// `glibc.pthread.rseq` in `GLIBC_TUNABLES` is left as it is.
+fn restart_without_rseq() {
+    use std::os::unix::process::CommandExt;
+    const TUNABLE: &str = "glibc.pthread.rseq";
+    let current = std::env::var_os("GLIBC_TUNABLES").unwrap_or_default();
+    let Some(current) = current.to_str() else {
+        return; // not ours to rewrite
+    };
+    if current.contains(TUNABLE) {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else {
+        return;
+    };
+    let value = if current.is_empty() {
+        format!("{TUNABLE}=0")
+    } else {
+        format!("{current}:{TUNABLE}=0")
+    };
+    let mut args = std::env::args_os();
+    let mut cmd = std::process::Command::new(exe);
+    if let Some(arg0) = args.next() {
+        cmd.arg0(arg0);
+    }
+    // Returns only if the exec failed: then run as we are.
+    let _ = cmd.args(args).env("GLIBC_TUNABLES", value).exec();
+}
+
 fn main() -> ExitCode {
+    restart_without_rseq();
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,

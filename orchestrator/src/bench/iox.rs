@@ -570,6 +570,11 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         }
         let next = (!realtime).then_some(k + 1);
         let mut backoff = Backoff::new(policy);
+        if next.is_some() {
+            // As agent/src/main.rs: world k+1 needs this command first:
+            // yield before the first poll.
+            wait::yield_now();
+        }
         loop {
             if w.poll(&world, next)? {
                 break;
