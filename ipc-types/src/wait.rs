@@ -43,10 +43,12 @@ impl WaitPolicy {
     };
 }
 
-/// Back-off state of one wait.
+/// Back-off state of one wait. The clock starts at the first empty poll
+/// ([`Backoff::idle`]), not at [`Backoff::new`]: a wait whose first poll
+/// succeeds (the common case in lockstep) reads no clock at all.
 #[derive(Debug, Clone)]
 pub struct Backoff {
-    start: Instant,
+    start: Option<Instant>,
     policy: WaitPolicy,
     polls: u64,
 }
@@ -54,15 +56,15 @@ pub struct Backoff {
 impl Backoff {
     pub fn new(policy: WaitPolicy) -> Self {
         Self {
-            start: Instant::now(),
+            start: None,
             policy,
             polls: 0,
         }
     }
 
-    /// Time since the wait began.
+    /// Time since the first empty poll (zero before it).
     pub fn elapsed(&self) -> Duration {
-        self.start.elapsed()
+        self.start.map_or(Duration::ZERO, |s| s.elapsed())
     }
 
     /// Number of empty polls so far.
@@ -75,7 +77,14 @@ impl Backoff {
     #[inline]
     pub fn idle(&mut self, block: impl FnOnce(Duration)) {
         self.polls += 1;
-        if self.start.elapsed() < self.policy.spin_for {
+        let waited = match self.start {
+            Some(s) => s.elapsed(),
+            None => {
+                self.start = Some(Instant::now());
+                Duration::ZERO
+            }
+        };
+        if waited < self.policy.spin_for {
             yield_now();
         } else {
             block(self.policy.nap);
@@ -260,8 +269,15 @@ mod tests {
             spin_for: Duration::from_secs(3600),
             nap: Duration::from_micros(1),
         });
+        assert_eq!(
+            b.elapsed(),
+            Duration::ZERO,
+            "no clock before the first empty poll"
+        );
         b.idle(|_| panic!("must yield, not nap, during the spin phase"));
         assert_eq!(b.polls(), 1);
+        std::thread::sleep(Duration::from_millis(2));
+        assert!(b.elapsed() >= Duration::from_millis(2));
     }
 
     #[test]

@@ -75,8 +75,9 @@ impl Tracks {
         });
     }
 
-    /// A command arrived (at `now`, CLOCK_MONOTONIC ns).
-    pub fn command(&mut self, c: &CommandMsg, now: u64) {
+    /// A command arrived; `now` (CLOCK_MONOTONIC ns) is read only if it
+    /// completes its tick (one clock read per tick, not per command).
+    pub fn command(&mut self, c: &CommandMsg, now: impl FnOnce() -> u64) {
         let i = c.agent as usize;
         if i >= self.n {
             return;
@@ -91,7 +92,7 @@ impl Tracks {
                 if o.remaining == 0 && o.tick >= self.warmup {
                     let _ = self
                         .round_trip
-                        .record(now.saturating_sub(o.published_ns).max(1));
+                        .record(now().saturating_sub(o.published_ns).max(1));
                 }
             }
         }
@@ -190,14 +191,10 @@ impl AgentCore {
     #[inline]
     pub fn step(&mut self, world: &WorldMsg) -> (TimedEstimate, CommandMsg) {
         let k = world.tick;
-        let t_in = now_ns();
-        for e in self.fresh.drain(..) {
-            if e.est.tick >= self.warmup {
-                let _ = self.link.record(t_in.saturating_sub(e.sent_ns).max(1));
-            }
-        }
         self.nb_buf.clear();
         self.nb_buf.extend(self.nb.iter().flatten().copied());
+        // Inputs taken in: the end of each fresh estimate's link, the start
+        // of the compute time (one clock read for both).
         let c0 = now_ns();
         let leader = if proto::has_leader_edge(self.i) {
             self.leader.as_ref()
@@ -206,6 +203,11 @@ impl AgentCore {
         };
         let (est, mut cmd) = proto::trivial_agent(self.i, world, leader, &self.nb_buf);
         let c1 = now_ns();
+        for e in self.fresh.drain(..) {
+            if e.est.tick >= self.warmup {
+                let _ = self.link.record(c0.saturating_sub(e.sent_ns).max(1));
+            }
+        }
         let step = c1.saturating_sub(c0);
         cmd.step_ns = step;
         // As agent/src/main.rs: where this agent computes, for the plant's wait.

@@ -172,7 +172,7 @@ fn plant(
             };
             match r {
                 Ok(c) => {
-                    tracks.command(&c, now_ns());
+                    tracks.command(&c, now_ns);
                     proto::apply_command(&mut msg, &c, dt);
                 }
                 Err(RecvTimeoutError::Timeout) if realtime => break,

@@ -273,7 +273,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                 if let Some(slot) = cpus.get_mut(c.agent as usize) {
                     *slot = c.cpu;
                 }
-                tracks.command(&c, now_ns());
+                tracks.command(&c, now_ns);
                 proto::apply_command(msg, &c, dt);
                 if waiting_for.is_some_and(|k| tracks.answered(k, i)) {
                     break;

@@ -273,7 +273,7 @@ fn drain(fd: i32, buf: &mut Buf, tracks: &mut Tracks, msg: &mut WorldMsg, dt: f6
         match recv(fd, buf, libc::MSG_DONTWAIT)? {
             Got::Msg(len) => {
                 if let Some(c) = read_as::<CommandMsg>(buf, len) {
-                    tracks.command(&c, now_ns());
+                    tracks.command(&c, now_ns);
                     proto::apply_command(msg, &c, dt);
                 }
             }
