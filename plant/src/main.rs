@@ -1333,9 +1333,11 @@ fn lockstep(
         rt.after_publish();
         tracks.push_back(new_track(k, t_pub, &rt.agents));
         let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
-        let mut last_proc_check = Instant::now();
-        // No agent can have answered a world just published: yield first.
-        backoff.idle_sleep();
+        // Processes are checked at most every 10 ms (from the publish on).
+        let mut last_proc_check_ns = msg.published_ns;
+        // No agent can have answered a world just published: yield first
+        // (the back-off's clock starts at the first empty poll).
+        wait::yield_now();
         let mine = wait::current_cpu_tag();
         let mut spin = wait::SpinBudget::default();
         loop {
@@ -1360,9 +1362,9 @@ fn lockstep(
                 return Ok((k, Some(c), applied.failsafe.rejected().iter().sum()));
             }
             if backoff.elapsed() > Duration::from_millis(10)
-                && last_proc_check.elapsed() > Duration::from_millis(10)
+                && wait::monotonic_ns().saturating_sub(last_proc_check_ns) > 10_000_000
             {
-                last_proc_check = Instant::now();
+                last_proc_check_ns = wait::monotonic_ns();
                 for i in 0..n {
                     if tracks[0].got[i] {
                         continue;

@@ -146,6 +146,8 @@ pub struct AgentCore {
     /// Estimates received since the last tick began (not yet timed).
     fresh: Vec<TimedEstimate>,
     nb_buf: Vec<TimedEstimate>,
+    /// (tick, inputs in, compute end) of the step not yet recorded.
+    pending: Option<(u64, u64, u64)>,
     link: Histogram<u64>,
     compute: Histogram<u64>,
     pub ticks: u64,
@@ -160,6 +162,7 @@ impl AgentCore {
             nb: vec![None; degree],
             fresh: Vec::with_capacity(4 * degree.max(1)),
             nb_buf: Vec::with_capacity(degree),
+            pending: None,
             link: proto::histogram(),
             compute: proto::histogram(),
             ticks: 0,
@@ -185,16 +188,18 @@ impl AgentCore {
         }
     }
 
-    /// Tick `world.tick`: time the estimates taken in, run the controller.
-    /// Returns the estimate to publish (its `sent_ns` is set by the caller
-    /// right before sending) and the command.
+    /// Tick `world.tick`: run the controller on the inputs taken in.
+    /// Returns the estimate to publish, stamped (`sent_ns`) when the
+    /// compute ended, and the command: the caller sends both at once, then
+    /// calls [`AgentCore::after_send`]. Two clock reads per tick: inputs in
+    /// (the end of each fresh estimate's link, the start of the compute)
+    /// and compute end (the start of this estimate's link).
     #[inline]
     pub fn step(&mut self, world: &WorldMsg) -> (TimedEstimate, CommandMsg) {
-        let k = world.tick;
         self.nb_buf.clear();
         self.nb_buf.extend(self.nb.iter().flatten().copied());
-        // Inputs taken in: the end of each fresh estimate's link, the start
-        // of the compute time (one clock read for both).
+        // As agent/src/main.rs: where this agent computes, for the plant's wait.
+        let cpu = ipc_types::wait::current_cpu_tag();
         let c0 = now_ns();
         let leader = if proto::has_leader_edge(self.i) {
             self.leader.as_ref()
@@ -203,20 +208,28 @@ impl AgentCore {
         };
         let (est, mut cmd) = proto::trivial_agent(self.i, world, leader, &self.nb_buf);
         let c1 = now_ns();
+        cmd.step_ns = c1.saturating_sub(c0);
+        cmd.cpu = cpu;
+        self.pending = Some((world.tick, c0, c1));
+        (TimedEstimate { est, sent_ns: c1 }, cmd)
+    }
+
+    /// After the sends of a [`AgentCore::step`]: record its link and
+    /// compute times (kept off the path from compute end to send).
+    #[inline]
+    pub fn after_send(&mut self) {
+        let Some((k, c0, c1)) = self.pending.take() else {
+            return;
+        };
         for e in self.fresh.drain(..) {
             if e.est.tick >= self.warmup {
                 let _ = self.link.record(c0.saturating_sub(e.sent_ns).max(1));
             }
         }
-        let step = c1.saturating_sub(c0);
-        cmd.step_ns = step;
-        // As agent/src/main.rs: where this agent computes, for the plant's wait.
-        cmd.cpu = ipc_types::wait::current_cpu_tag();
         if k >= self.warmup {
-            let _ = self.compute.record(step.max(1));
+            let _ = self.compute.record(c1.saturating_sub(c0).max(1));
         }
         self.ticks += 1;
-        (TimedEstimate { est, sent_ns: 0 }, cmd)
     }
 
     pub fn report(&self) -> NodeReport {

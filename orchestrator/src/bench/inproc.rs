@@ -85,14 +85,14 @@ pub fn run(
                                 core.estimate(slot, e);
                             }
                         }
-                        let (mut est, c) = core.step(&w);
-                        est.sent_ns = now_ns();
+                        let (est, c) = core.step(&w);
                         for t in &my_tx {
                             let _ = t.send(est);
                         }
                         if cmd.send(c).is_err() {
                             break;
                         }
+                        core.after_send();
                     }
                     core.report()
                 })

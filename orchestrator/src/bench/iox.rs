@@ -306,8 +306,9 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
         if !realtime {
             // Lockstep: every command of tick k before tick k+1.
             let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
-            // No agent can have answered a world just published: yield first.
-            backoff.idle_sleep();
+            // No agent can have answered a world just published: yield first
+            // (the back-off's clock starts at the first empty poll).
+            wait::yield_now();
             let mine = wait::current_cpu_tag();
             let mut spin = wait::SpinBudget::default();
             loop {
@@ -511,7 +512,8 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         WaitPolicy::LOCKSTEP
     };
     loop {
-        let started = Instant::now();
+        // Realtime only: when this tick's world arrived (no clock read in lockstep).
+        let started = realtime.then(Instant::now);
         // As agent/src/main.rs: read the leader up to this tick (a newer
         // one waits for its own), each neighbour up to its estimate of the
         // previous world: no empty receives.
@@ -536,13 +538,13 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
                 }
             }
         }
-        let (mut est, cmd) = core.step(w.get());
-        est.sent_ns = now_ns();
+        let (est, cmd) = core.step(w.get());
         estimate.send_copy(est).map_err(|x| e("estimate send", x))?;
         command.send_copy(cmd).map_err(|x| e("command send", x))?;
         if let Some(nt) = &cmd_wake {
             let _ = nt.notify();
         }
+        core.after_send();
 
         // Wait for the next world.
         if event {
@@ -561,11 +563,13 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         }
         if realtime {
             // As agent/src/main.rs: sleep until shortly before the next world is due.
-            let due = started + tick_len;
-            let now = Instant::now();
-            let ahead = Duration::from_micros(100);
-            if due > now + ahead {
-                std::thread::sleep(due - now - ahead);
+            if let Some(started) = started {
+                let due = started + tick_len;
+                let now = Instant::now();
+                let ahead = Duration::from_micros(100);
+                if due > now + ahead {
+                    std::thread::sleep(due - now - ahead);
+                }
             }
         }
         let next = (!realtime).then_some(k + 1);

@@ -344,12 +344,12 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
                 }
             }
         }
-        let (mut est, cmd) = core.step(&buf.world);
-        est.sent_ns = now_ns();
+        let (est, cmd) = core.step(&buf.world);
         for &fd in &edges {
             // A neighbour that already stopped (end of a realtime run) is not an error.
             let _ = send(fd, &est);
         }
         send(plant, &cmd)?;
+        core.after_send();
     }
 }
