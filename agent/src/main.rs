@@ -488,6 +488,9 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
     let mut ticks = 0u64;
     let mut schedule = ipc_types::wait::TickSchedule::new(tick_len);
     let mut last_tick: Option<u64> = None;
+    // `WorldMsg::faults_sent` when the faults queue was last read (a
+    // restarted agent reads whatever is queued at its first world).
+    let mut faults_seen = u32::MAX;
     let exit = 'ticks: loop {
         let Some(world) = held.as_deref() else {
             bail!("no world sample held");
@@ -523,8 +526,12 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<Exit> {
             None => None,
         };
 
-        // Live link faults first (the plant sent them before this world).
-        take_link_faults(&ports, &mut inbox)?;
+        // Live link faults first (the plant sent them before this world;
+        // the world counts them, so the queue is read only when one came).
+        if world.faults_sent != faults_seen {
+            faults_seen = world.faults_sent;
+            take_link_faults(&ports, &mut inbox)?;
+        }
 
         // Neighbours' estimates: everything that arrived goes into the
         // inbox (the same `agent::inbox::Inbox` as in-process: one-tick

@@ -44,7 +44,7 @@ pub struct ObstacleMsg {
 /// a_i0 = 1 can see it).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("safeswarm::WorldMsg.v2")]
+#[type_name("safeswarm::WorldMsg.v3")]
 pub struct WorldMsg {
     pub tick: u64,
     /// t = k dt.
@@ -56,6 +56,11 @@ pub struct WorldMsg {
     pub n_followers: u32,
     /// Number of valid entries in `obstacles`.
     pub n_obstacles: u32,
+    /// Live link-fault messages the plant has sent on `<run>/faults` so far
+    /// (each before this world): an agent reads that queue only when this
+    /// changes, not with an empty receive every tick.
+    pub faults_sent: u32,
+    pub _reserved: u32,
     pub followers: [BodyState; MAX_FOLLOWERS],
     pub obstacles: [ObstacleMsg; MAX_OBSTACLES],
 }
@@ -68,6 +73,8 @@ impl Default for WorldMsg {
             published_ns: 0,
             n_followers: 0,
             n_obstacles: 0,
+            faults_sent: 0,
+            _reserved: 0,
             followers: [BodyState::default(); MAX_FOLLOWERS],
             obstacles: [ObstacleMsg::default(); MAX_OBSTACLES],
         }

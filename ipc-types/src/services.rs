@@ -321,6 +321,8 @@ impl WorldPublisher {
             std::ptr::addr_of_mut!((*dst).published_ns).write(msg.published_ns);
             std::ptr::addr_of_mut!((*dst).n_followers).write(msg.n_followers);
             std::ptr::addr_of_mut!((*dst).n_obstacles).write(msg.n_obstacles);
+            std::ptr::addr_of_mut!((*dst).faults_sent).write(msg.faults_sent);
+            std::ptr::addr_of_mut!((*dst)._reserved).write(0);
             std::ptr::copy_nonoverlapping(
                 msg.followers.as_ptr(),
                 std::ptr::addr_of_mut!((*dst).followers).cast::<BodyState>(),

@@ -112,6 +112,8 @@ struct Ports {
     leader: Publisher<ipc::Service, LeaderMsg, ()>,
     control: Publisher<ipc::Service, ControlMsg, ()>,
     faults: Publisher<ipc::Service, LinkFaultMsg, ()>,
+    /// Live link-fault messages sent so far (`WorldMsg::faults_sent`).
+    faults_sent: std::cell::Cell<u32>,
     status: Subscriber<ipc::Service, StatusMsg, ()>,
     commands: Vec<Subscriber<ipc::Service, CommandMsg, ()>>,
     wake: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
@@ -178,6 +180,7 @@ fn open_ports(
             .name(&port)
             .create()
             .map_err(|e| port_err(&names.faults(), e))?,
+        faults_sent: std::cell::Cell::new(0),
         status: status_svc
             .subscriber_builder()
             .name(&port)
@@ -851,6 +854,7 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
         })
         .map_err(|e| port_err("leader send", e))?;
     world_msg(world, msg);
+    msg.faults_sent = ports.faults_sent.get();
     // Loan (reclaiming the samples readers returned) before the stamp: the
     // round trip starts at the send.
     ports
@@ -1160,8 +1164,12 @@ impl Rt<'_> {
                 probability: p,
                 seed,
             };
-            if let Err(e) = self.ports.faults.send_copy(m) {
-                child::log("plant", &format!("live link fault not sent: {e:?}"));
+            match self.ports.faults.send_copy(m) {
+                Ok(_) => {
+                    let sent = &self.ports.faults_sent;
+                    sent.set(sent.get().wrapping_add(1));
+                }
+                Err(e) => child::log("plant", &format!("live link fault not sent: {e:?}")),
             }
         }
     }

@@ -485,7 +485,26 @@ fn live_stall_and_status_against_a_running_realtime_run() {
         "{bad:?}"
     );
 
+    // A live link fault travels plant → agents on `<run>/faults` (the
+    // world counts what was sent, so agents read that queue only then).
+    let cut = Command::new(orchestrator_bin())
+        .arg("partition")
+        .arg(&run)
+        .args(["2", "4", "--for", "1s"])
+        .output()
+        .expect("partition");
+    assert!(cut.status.success(), "partition refused: {cut:?}");
+
     let s = finish(&mut o);
+    let p = fault(&s, "partition");
+    assert_eq!(p["source"], "live", "{p}");
+    let inbox = s["inbox"].as_array().expect("inbox");
+    let dropped: u64 = inbox
+        .iter()
+        .filter_map(|x| x["dropped_by_fault"].as_u64())
+        .sum();
+    // 1 s at 1 kHz of follower 2's estimates, cut before follower 4's inbox.
+    assert!(dropped >= 500, "{inbox:?}");
     let f = fault(&s, "stall");
     assert_eq!(f["source"], "live");
     assert_eq!(f["agents"][0], 2);
