@@ -411,7 +411,8 @@ impl RecordSink {
 /// Commands outstanding for one published tick.
 struct TickTrack {
     tick: u64,
-    published: Instant,
+    /// `WorldMsg::published_ns` of this tick (CLOCK_MONOTONIC ns).
+    published_ns: u64,
     got: Vec<bool>,
     remaining: usize,
 }
@@ -832,7 +833,7 @@ fn drain_commands(
                     tr.got[i] = true;
                     tr.remaining = tr.remaining.saturating_sub(1);
                     if tr.remaining == 0 {
-                        let ns = tr.published.elapsed().as_nanos() as u64;
+                        let ns = wait::monotonic_ns().saturating_sub(tr.published_ns);
                         let _ = stats.latency_ns.record(ns.max(1));
                     }
                 }
@@ -842,7 +843,8 @@ fn drain_commands(
     Ok(got)
 }
 
-fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> {
+/// Returns the publish stamp (`msg.published_ns`, CLOCK_MONOTONIC ns).
+fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<u64> {
     ports
         .leader
         .send_copy(LeaderMsg {
@@ -861,22 +863,21 @@ fn publish(ports: &Ports, world: &World, msg: &mut WorldMsg) -> Result<Instant> 
         .world
         .prepare()
         .map_err(|e| anyhow::anyhow!("iceoryx2 world loan: {e}"))?;
-    let t = Instant::now();
     msg.published_ns = wait::monotonic_ns();
     // Only the used entries of the fixed-capacity arrays are written.
     ports
         .world
         .send(msg)
         .map_err(|e| anyhow::anyhow!("iceoryx2 world send: {e}"))?;
-    Ok(t)
+    Ok(msg.published_ns)
 }
 
-fn new_track(tick: u64, published: Instant, agents: &[AgentState]) -> TickTrack {
+fn new_track(tick: u64, published_ns: u64, agents: &[AgentState]) -> TickTrack {
     let got: Vec<bool> = agents.iter().map(|a| !a.expected()).collect();
     let remaining = got.iter().filter(|g| !**g).count();
     TickTrack {
         tick,
-        published,
+        published_ns,
         got,
         remaining,
     }
@@ -1342,7 +1343,7 @@ fn lockstep(
         tracks.push_back(new_track(k, t_pub, &rt.agents));
         let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);
         // Processes are checked at most every 10 ms (from the publish on).
-        let mut last_proc_check_ns = msg.published_ns;
+        let mut last_proc_check_ns = t_pub;
         // No agent can have answered a world just published: yield first
         // (the back-off's clock starts at the first empty poll).
         wait::yield_now();
