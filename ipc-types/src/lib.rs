@@ -1,16 +1,15 @@
-//! What every safeswarm process shares: the zero-copy messages
-//! ([`messages`]), the service naming scheme and service settings
+//! The wire every safeswarm process shares: the zero-copy messages
+//! ([`messages`], `repr(C)` copies of the state types of `state`, converted
+//! in [`convert`]), the service naming scheme and service settings
 //! ([`services`]), the launch configuration each child receives and the
-//! per-run iceoryx2 isolation ([`launch`]), the reports children send to the
-//! orchestrator ([`events`]), the waiting strategy ([`wait`]) and child
-//! process plumbing ([`child`]).
+//! per-run iceoryx2 isolation ([`launch`]) and the reports children send to
+//! the orchestrator ([`events`]).
 
-pub mod child;
+pub mod convert;
 pub mod events;
 pub mod launch;
 pub mod messages;
 pub mod services;
-pub mod wait;
 
 pub use events::*;
 pub use launch::{LaunchConfig, Role, RunIds, PROTOCOL_VERSION};

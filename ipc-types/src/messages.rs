@@ -13,10 +13,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Capacity of the per-follower arrays (the runtime supports up to this many followers).
-pub const MAX_FOLLOWERS: usize = 64;
-/// Capacity of the obstacle array.
-pub const MAX_OBSTACLES: usize = 64;
+pub use state::{MAX_FOLLOWERS, MAX_OBSTACLES};
 
 /// Position and velocity of one follower, p_i and v_i of (3).
 #[repr(C)]
@@ -238,7 +235,7 @@ pub struct CommandMsg {
     pub flags: u32,
     /// The CPU the agent computed this tick on, plus one (0: not known):
     /// lets the lockstep plant spin instead of yield while every agent still
-    /// computing is on another core ([`crate::wait::others_only`]).
+    /// computing is on another core (`runtime::wait::others_only`).
     pub cpu: u32,
     /// Wall time of the whole controller step in the agent, ns.
     pub step_ns: u64,
@@ -279,7 +276,7 @@ pub mod link_kind {
 
 /// A live link fault (`orchestrator delay|drop|partition RUN ...`), plant →
 /// agents on `<run>/faults`: the receiver `to` applies it in its inbox
-/// (`agent::inbox::Inbox::add_fault`) to the estimates sent by `from` at
+/// (`swarm::inbox::Inbox::add_fault`) to the estimates sent by `from` at
 /// ticks in `[start_tick, end_tick)`. The plant publishes it before the
 /// world of `start_tick`, so the fault acts from a tick boundary.
 #[repr(C)]

@@ -13,13 +13,13 @@ use anyhow::{anyhow, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use plant::record::{PlotSeries, RunMetrics};
 use scenario::Scenario;
+use swarm::record::{PlotSeries, RunMetrics};
 
 static FONT: Once = Once::new();
 
 /// Register the compiled-in DejaVu Sans as plotters' "sans-serif" (once).
-pub(crate) fn register_font() {
+pub fn register_font() {
     FONT.call_once(|| {
         // The bytes are a valid TrueType font shipped in the repository; a
         // failure here would only mean text-less figures, so it is ignored.

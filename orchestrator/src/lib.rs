@@ -4,9 +4,7 @@
 //!
 //! The binary (`src/main.rs`) is a thin CLI over these modules.
 
-pub mod bench;
 pub mod figures;
-pub mod inprocess;
 pub mod live;
 pub mod multiproc;
 pub mod report;

@@ -33,17 +33,17 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use crossbeam_channel::RecvTimeoutError;
-use ipc_types::child::pid_alive;
 use ipc_types::launch::sweep_stale_runs;
 use ipc_types::{
     AgentConnections, AgentEvent, AgentExit, DeadAgent, InboxCounts, LaunchConfig, LinkAge,
     LinkStaleness, Percentiles, PlantCommand, PlantDone, PlantEvent, PlantStatus, Role, RunIds,
     RunNote, ServiceWiring, MAX_FOLLOWERS, MAX_OBSTACLES, PROTOCOL_VERSION,
 };
-use plant::faultlog::FaultReport;
-use plant::record::RunMetrics;
+use runtime::child::pid_alive;
 use scenario::{FaultKind, Mode, Scenario};
 use serde_json::Value;
+use swarm::faultlog::FaultReport;
+use swarm::record::RunMetrics;
 
 use crate::live::{self, ControlServer, Request};
 
@@ -1008,7 +1008,7 @@ fn status_reply(
                 Some(s) => (
                     procs[s].pid,
                     match procs[s].reaped {
-                        None if ipc_types::child::proc_state(procs[s].pid) == Some('T') => {
+                        None if runtime::child::proc_state(procs[s].pid) == Some('T') => {
                             "stopped".to_string()
                         }
                         None => "alive".to_string(),

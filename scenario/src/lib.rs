@@ -22,11 +22,9 @@ pub use file::{
 pub use model::*;
 pub use overrides::Override;
 
-/// Most followers a scenario may have (the capacity the IPC messages and
-/// services are sized for; `ipc-types` should use this constant).
-pub const MAX_FOLLOWERS: usize = 64;
-/// Most obstacles a scenario may have (capacity of the world message).
-pub const MAX_OBSTACLES: usize = 64;
+/// The capacity limits (most followers and obstacles a scenario may have:
+/// what the wire messages hold).
+pub use state::{MAX_FOLLOWERS, MAX_OBSTACLES};
 
 use std::path::Path;
 

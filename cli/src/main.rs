@@ -1,0 +1,620 @@
+//! `orchestrator`: the command line of safeswarm.
+//!
+//! Exit status: 0 the run completed (also when agents were killed or
+//! crashed during it: those are faults, reported in summary.json); 1 error
+//! (bad scenario, I/O, a live command refused, ...); 2 usage error; 3 the
+//! plant process failed; 130 interrupted (Ctrl-C/SIGTERM).
+//!
+//! Live control of a running multi-process run from another terminal (RUN
+//! is its run directory; followers 1..N; durations `200ms`, `2s`, `30ticks`):
+//! `orchestrator kill RUN AGENT`, `restart RUN AGENT`, `stall RUN AGENT 200ms`,
+//! `delay RUN FROM TO 30ms [--for 10s]` (TO = `all`: every outgoing link),
+//! `drop RUN FROM TO P`, `partition RUN FROM TO`, `status RUN`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use orchestrator::live::{self, Request};
+use orchestrator::report::{self, Ending, Percentiles, RunInfo};
+use orchestrator::{figures, multiproc, rundir};
+use scenario::{Mode, Scenario};
+use swarm::inprocess;
+
+#[derive(Parser)]
+#[command(name = "orchestrator", version, about = "Run safeswarm scenarios")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Lockstep,
+    Realtime,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario and write its run directory.
+    Up {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Run plant and agents in this one process (the reference).
+        #[arg(long)]
+        in_process: bool,
+        /// Override the scenario's mode (multi-process only).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Override the scenario's duration (seconds of simulated time).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Run directory (default runs/<scenario>-<UTC timestamp>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override one value of the scenario file before validation, e.g.
+        /// `--set safety.enabled=false` or `--set followers[1].mass=1.2`
+        /// (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<scenario::Override>,
+        /// Skip the PNG figures.
+        #[arg(long)]
+        no_figures: bool,
+        /// CPU placement (multi-process): free (the kernel's), spread (plant
+        /// on CPU 0, agents alternate), one (all on CPU 0). Default: free in
+        /// lockstep; in realtime one while the swarm's worst-case compute
+        /// fits a quarter of a tick (up to 8 agents at 1 kHz), else free.
+        #[arg(long)]
+        pin: Option<String>,
+        /// No progress bar and no summary on the terminal.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Measure the per-tick communication cost: iceoryx2 against Unix domain
+    /// sockets and in-process threads, side by side, for several swarm sizes.
+    Bench {
+        /// Swarm sizes, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
+        agents: Vec<usize>,
+        /// Ticks per measurement.
+        #[arg(long, default_value_t = 20_000)]
+        ticks: u64,
+        /// Output directory (default runs/bench-<UTC timestamp>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Modes, comma separated (lockstep, realtime).
+        #[arg(long, value_delimiter = ',', default_value = "lockstep,realtime")]
+        modes: Vec<String>,
+        /// Transports, comma separated (iceoryx2, iceoryx2-event, uds, in-process).
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "iceoryx2,iceoryx2-event,uds,in-process"
+        )]
+        transports: Vec<String>,
+        /// Measurements per point; the one with the median round-trip p50 is
+        /// reported (default 1; with --scenario: pairs of runs, default 3).
+        #[arg(long)]
+        repeat: Option<usize>,
+        /// Ticks of a realtime measurement (at most --ticks).
+        #[arg(long, default_value_t = 5000)]
+        realtime_ticks: u64,
+        /// CPU placement: none, spread (plant on CPU 0, agents alternate), blocks (as
+        /// spread, ring neighbours on the same CPU), one (all on CPU 0).
+        #[arg(long, default_value = "blocks")]
+        pin: String,
+        /// No progress lines.
+        #[arg(long, short)]
+        quiet: bool,
+        /// Instead of the transport sweep: run this scenario `--in-process`
+        /// and in lockstep, alternated --repeat times (default 3), and report
+        /// wall times, the ratio of their medians and whether the
+        /// trajectories are identical (whole.json, whole.md).
+        #[arg(long, conflicts_with_all = ["agents", "ticks", "modes", "transports", "realtime_ticks", "pin"])]
+        scenario: Option<PathBuf>,
+        /// With --scenario: override the scenario's duration (seconds).
+        #[arg(long, requires = "scenario")]
+        duration: Option<f64>,
+        /// With --scenario: override one value of the scenario file (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE", requires = "scenario")]
+        set: Vec<scenario::Override>,
+        /// With --scenario: keep every run's directory under OUT/runs.
+        #[arg(long, requires = "scenario")]
+        keep_runs: bool,
+    },
+    /// One process of a benchmark (started by `bench`, configured on stdin).
+    #[command(hide = true)]
+    BenchNode,
+    /// SIGKILL a follower's agent process of a running run (like `kill -9`).
+    Kill {
+        /// The run directory.
+        run: PathBuf,
+        /// Follower 1..N.
+        agent: usize,
+    },
+    /// Start a dead follower's agent again, fresh.
+    Restart { run: PathBuf, agent: usize },
+    /// SIGSTOP a follower's agent for a duration (e.g. 200ms, 2s, 300ticks), then SIGCONT.
+    Stall {
+        run: PathBuf,
+        agent: usize,
+        duration: String,
+    },
+    /// Deliver the estimates FROM → TO late by DELAY (e.g. 30ms or 30ticks).
+    Delay {
+        run: PathBuf,
+        from: usize,
+        /// Receiving follower, or `all` for every outgoing link of FROM.
+        to: String,
+        delay: String,
+        /// How long (default: to the end of the run).
+        #[arg(long = "for")]
+        for_: Option<String>,
+    },
+    /// Lose each estimate FROM → TO with probability P (seeded).
+    Drop {
+        run: PathBuf,
+        from: usize,
+        to: String,
+        probability: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long = "for")]
+        for_: Option<String>,
+    },
+    /// Cut the link FROM → TO.
+    Partition {
+        run: PathBuf,
+        from: usize,
+        to: String,
+        #[arg(long = "for")]
+        for_: Option<String>,
+    },
+    /// Current tick, who is alive, staleness of each link.
+    Status {
+        run: PathBuf,
+        /// Print the raw JSON reply.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Validate a scenario file and print what it describes.
+    Check {
+        scenario: PathBuf,
+        /// Override values as for `up`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<scenario::Override>,
+    },
+}
+
+/// glibc registers a restartable-sequences (rseq) area for every thread,
+/// and the kernel rewrites it each time it switches a thread in: 60–90 ns
+/// per context switch here (a `sched_yield` ping-pong between two processes
+/// on one core: 0.65 → 0.59 µs per switch without it). A lockstep tick
+/// switches processes several times per core, so the orchestrator restarts
+/// itself once with `glibc.pthread.rseq=0`. The plant and the agents inherit
+/// it, and so does the in-process reference (same process), so side-by-side
+/// comparisons stay fair. Nothing in this workspace uses rseq
+/// (`sched_getcpu` falls back to the vDSO). An explicit
+/// `glibc.pthread.rseq` in `GLIBC_TUNABLES` is left as it is.
+fn restart_without_rseq() {
+    use std::os::unix::process::CommandExt;
+    const TUNABLE: &str = "glibc.pthread.rseq";
+    let current = std::env::var_os("GLIBC_TUNABLES").unwrap_or_default();
+    let Some(current) = current.to_str() else {
+        return; // not ours to rewrite
+    };
+    if current.contains(TUNABLE) {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else {
+        return;
+    };
+    let value = if current.is_empty() {
+        format!("{TUNABLE}=0")
+    } else {
+        format!("{current}:{TUNABLE}=0")
+    };
+    let mut args = std::env::args_os();
+    let mut cmd = std::process::Command::new(exe);
+    if let Some(arg0) = args.next() {
+        cmd.arg0(arg0);
+    }
+    // Returns only if the exec failed: then run as we are.
+    let _ = cmd.args(args).env("GLIBC_TUNABLES", value).exec();
+}
+
+fn main() -> ExitCode {
+    restart_without_rseq();
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// `all` or a follower number.
+fn link_to(s: &str) -> Result<Option<usize>> {
+    if s.eq_ignore_ascii_case("all") {
+        return Ok(None);
+    }
+    s.parse()
+        .map(Some)
+        .with_context(|| format!("TO must be a follower number or `all`, got {s:?}"))
+}
+
+/// Send a live request and print the answer.
+fn live_command(run: &std::path::Path, req: Request, raw: bool) -> Result<ExitCode> {
+    let is_status = req == Request::Status;
+    let v = live::request(run, &req)?;
+    if v["ok"] != true {
+        anyhow::bail!("{}", v["error"].as_str().unwrap_or("refused"));
+    }
+    if raw {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else if is_status {
+        print!("{}", live::format_status(&v));
+    } else {
+        println!("{}", v["message"].as_str().unwrap_or("ok"));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Kill { run, agent } => live_command(&run, Request::Kill { agent }, false),
+        Command::Restart { run, agent } => live_command(&run, Request::Restart { agent }, false),
+        Command::Stall {
+            run,
+            agent,
+            duration,
+        } => {
+            live::parse_span(&duration)?;
+            live_command(&run, Request::Stall { agent, duration }, false)
+        }
+        Command::Delay {
+            run,
+            from,
+            to,
+            delay,
+            for_,
+        } => {
+            live::parse_span(&delay)?;
+            let to = link_to(&to)?;
+            live_command(
+                &run,
+                Request::Delay {
+                    from,
+                    to,
+                    delay,
+                    for_,
+                },
+                false,
+            )
+        }
+        Command::Drop {
+            run,
+            from,
+            to,
+            probability,
+            seed,
+            for_,
+        } => {
+            let to = link_to(&to)?;
+            let req = Request::Drop {
+                from,
+                to,
+                probability,
+                seed,
+                for_,
+            };
+            live_command(&run, req, false)
+        }
+        Command::Partition {
+            run,
+            from,
+            to,
+            for_,
+        } => {
+            let to = link_to(&to)?;
+            live_command(&run, Request::Partition { from, to, for_ }, false)
+        }
+        Command::Status { run, json } => live_command(&run, Request::Status, json),
+        Command::Bench {
+            agents,
+            ticks,
+            out,
+            modes,
+            transports,
+            repeat,
+            realtime_ticks,
+            pin,
+            quiet,
+            scenario: whole_scenario,
+            duration,
+            set,
+            keep_runs,
+        } => {
+            if let Some(path) = whole_scenario {
+                return bench_whole(&path, duration, &set, repeat, out, keep_runs, quiet);
+            }
+            use bench::{BenchExtras, BenchMode, Pin, Transport};
+            let mut extras = BenchExtras::from_env()?;
+            extras.modes = modes
+                .iter()
+                .map(|m| {
+                    BenchMode::parse(m)
+                        .with_context(|| format!("--modes: {m:?} is not lockstep or realtime"))
+                })
+                .collect::<Result<_>>()?;
+            extras.transports = transports
+                .iter()
+                .map(|t| {
+                    Transport::parse(t).with_context(|| {
+                        format!("--transports: {t:?} is not iceoryx2, iceoryx2-event, uds or in-process")
+                    })
+                })
+                .collect::<Result<_>>()?;
+            extras.repeat = repeat.unwrap_or(1).clamp(1, 99);
+            extras.realtime_ticks = realtime_ticks.max(10);
+            extras.pin = Pin::parse(&pin)
+                .with_context(|| format!("--pin: {pin:?} is not {}", Pin::NAMES))?;
+            anyhow::ensure!(
+                !agents.is_empty() && agents.iter().all(|&n| (1..=64).contains(&n)),
+                "--agents: swarm sizes must be 1..=64"
+            );
+            let out_dir = out.unwrap_or_else(|| rundir::default_dir("bench"));
+            let table = bench::run_with(
+                &bench::BenchOptions {
+                    agents,
+                    ticks,
+                    out_dir: out_dir.clone(),
+                    quiet,
+                },
+                &extras,
+            )?;
+            print!("{table}");
+            println!("wrote {}", out_dir.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::BenchNode => {
+            bench::node_main()?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Check { scenario, set } => {
+            let s = scenario::load_with(&scenario, &set)?;
+            println!(
+                "{}: ok: {} followers, {} obstacles, {} ticks of {} s, leader edges {:?}",
+                scenario.display(),
+                s.n_followers(),
+                s.obstacles.len(),
+                s.ticks(),
+                s.dt,
+                s.graph
+                    .leader_edges
+                    .iter()
+                    .map(|i| i + 1)
+                    .collect::<Vec<_>>()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Up {
+            scenario: path,
+            in_process,
+            mode,
+            duration,
+            out,
+            set,
+            no_figures,
+            pin,
+            quiet,
+        } => {
+            let placement = match pin {
+                Some(p) => Some(multiproc::Placement::parse(&p).with_context(|| {
+                    format!("--pin: {p:?} is not {}", multiproc::Placement::NAMES)
+                })?),
+                None => None,
+            };
+            anyhow::ensure!(
+                placement.is_none() || !in_process,
+                "--pin applies to multi-process runs, not --in-process"
+            );
+            let mut s = scenario::load_with(&path, &set)?;
+            if let Some(d) = duration {
+                anyhow::ensure!(
+                    d.is_finite() && d > 0.0,
+                    "--duration must be a positive number of seconds, got {d}"
+                );
+                s.duration = d;
+            }
+            if let Some(m) = mode {
+                s.mode = match m {
+                    ModeArg::Lockstep => Mode::Lockstep,
+                    ModeArg::Realtime => Mode::Realtime,
+                };
+            }
+            let dir = out.unwrap_or_else(|| rundir::default_dir(&s.name));
+            rundir::prepare(&dir)?;
+            up(&s, &dir, in_process, placement, !no_figures, quiet)
+        }
+    }
+}
+
+/// `bench --scenario`: whole runs, in-process against lockstep.
+fn bench_whole(
+    path: &std::path::Path,
+    duration: Option<f64>,
+    set: &[scenario::Override],
+    repeat: Option<usize>,
+    out: Option<PathBuf>,
+    keep_runs: bool,
+    quiet: bool,
+) -> Result<ExitCode> {
+    use bench::whole;
+    let mut s = scenario::load_with(path, set)?;
+    if let Some(d) = duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds, got {d}"
+        );
+        s.duration = d;
+    }
+    let repeat = repeat.unwrap_or(3);
+    anyhow::ensure!(
+        (1..=99).contains(&repeat),
+        "--repeat: 1..=99 pairs of runs, got {repeat}"
+    );
+    let out_dir = out.unwrap_or_else(|| rundir::default_dir(&format!("bench-{}", s.name)));
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    if out_dir.join("whole.json").exists() {
+        anyhow::bail!(
+            "{} already holds a comparison (whole.json exists); choose another --out",
+            out_dir.display()
+        );
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    let command = std::env::args()
+        .map(|a| if a.contains(' ') { format!("{a:?}") } else { a })
+        .collect::<Vec<_>>()
+        .join(" ");
+    let report = whole::run(
+        &whole::WholeOptions {
+            scenario: &s,
+            command,
+            repeat,
+            out_dir: out_dir.clone(),
+            keep_runs,
+            quiet,
+        },
+        &stop,
+    )?;
+    let md = whole::write_all(&out_dir, &report)?;
+    print!("{md}");
+    println!("wrote {}", out_dir.display());
+    Ok(if report.identical {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} ticks ({per_sec}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+fn up(
+    s: &Scenario,
+    dir: &std::path::Path,
+    in_process: bool,
+    placement: Option<multiproc::Placement>,
+    with_figures: bool,
+    quiet: bool,
+) -> Result<ExitCode> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    let bar = progress_bar(s.ticks(), quiet);
+    let (metrics, info) = if in_process {
+        let o = inprocess::run(s, dir, |done, _| bar.set_position(done), &stop)?;
+        let ending = if o.completed {
+            Ending::Completed
+        } else {
+            Ending::Interrupted
+        };
+        let mut extra = serde_json::Map::new();
+        extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
+        extra.insert("events".into(), serde_json::to_value(&o.events)?);
+        extra.insert(
+            "rejected_commands".into(),
+            serde_json::json!(o.rejected_commands),
+        );
+        let info = RunInfo {
+            scenario: s,
+            mode: "in-process",
+            ticks_done: o.ticks_done,
+            wall_s: o.wall_s,
+            ending,
+            plant_pid: None,
+            agent_pids: vec![],
+            missed_ticks: 0,
+            latency_us: Percentiles::default(),
+            extra,
+        };
+        (o.metrics, info)
+    } else {
+        let mut opts = multiproc::MultiOptions::new(s.mode, dir);
+        if placement.is_some() {
+            opts.placement = placement;
+        }
+        let b = bar.clone();
+        opts.progress = Some(Box::new(move |done, _| b.set_position(done)));
+        opts.stop = Some(Arc::clone(&stop));
+        let o = multiproc::run(s, opts)?;
+        let ending = match &o.stop {
+            multiproc::StopReason::Completed => Ending::Completed,
+            multiproc::StopReason::Interrupted => Ending::Interrupted,
+            multiproc::StopReason::ChildFailed(why) => Ending::ChildFailed(why.clone()),
+        };
+        let extra = o.summary_extra();
+        let mode = match s.mode {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        };
+        let info = RunInfo {
+            scenario: s,
+            mode,
+            ticks_done: o.ticks_done,
+            wall_s: o.wall_s,
+            ending,
+            plant_pid: Some(o.plant_pid),
+            agent_pids: o.agent_pids.clone(),
+            missed_ticks: o.missed_ticks,
+            latency_us: o.latency_us,
+            extra,
+        };
+        (o.metrics.unwrap_or_default(), info)
+    };
+    bar.finish_and_clear();
+    let summary = report::summary(&metrics, &info)?;
+    report::write_summary(dir, &summary)?;
+    if with_figures {
+        let spans: Vec<figures::FaultSpan> = summary["faults"]
+            .as_array()
+            .map(|fs| {
+                fs.iter()
+                    .filter_map(|f| Some((f["start_s"].as_f64()?, f["end_s"].as_f64())))
+                    .collect()
+            })
+            .unwrap_or_default();
+        figures::draw_all(s, &metrics, &spans, &dir.join("figures")).context("drawing figures")?;
+    }
+    if !quiet {
+        print!("{}", report::human(&summary, dir));
+    }
+    Ok(match info.ending {
+        Ending::Completed => ExitCode::SUCCESS,
+        Ending::Interrupted => ExitCode::from(130),
+        Ending::ChildFailed(_) => ExitCode::from(3),
+    })
+}

@@ -1,0 +1,14 @@
+//! The process loops of a multi-process run, over iceoryx2: the plant
+//! process (the tick master, [`plant`]) and the agent processes ([`agent`]),
+//! with the waiting strategy ([`wait`]) and the plumbing every child shares
+//! ([`child`]: launch configuration, reports, stop requests, liveness).
+//!
+//! The per-tick rules (a follower's tick, the fault schedule, the failsafe)
+//! are not here: both loops call the `swarm` crate, as the in-process
+//! reference does. The `plant` and `agent` executables are thin mains over
+//! [`plant::main`] and [`agent::main`].
+
+pub mod agent;
+pub mod child;
+pub mod plant;
+pub mod wait;
