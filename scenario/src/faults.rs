@@ -63,183 +63,251 @@ pub(crate) fn resolve(
     let total = to_ticks(duration, dt);
     let mut out = Vec::with_capacity(sections.len());
     for (k, f) in sections.iter().enumerate() {
-        let at = |field: &str| format!("faults[{k}].{field}");
-        let start_tick = match (f.at, f.at_tick) {
-            (Some(_), Some(_)) => {
-                return Err(
-                    ctx.invalid(&at("at_tick"), "give `at` (seconds) or `at_tick`, not both")
-                )
-            }
-            (Some(s), None) => {
-                if s < 0.0 {
-                    return Err(ctx.invalid(&at("at"), format!("must be ≥ 0 s; got {s}")));
-                }
-                to_ticks(s, dt)
-            }
-            (None, Some(t)) => t,
-            (None, None) => {
-                return Err(ctx.invalid_here(
-                    &format!("faults[{k}]"),
-                    "a fault needs a start: `at = SECONDS` or `at_tick = TICK`",
-                ))
-            }
+        let one = OneFault {
+            ctx,
+            k,
+            f,
+            graph,
+            n,
+            dt,
         };
-        if start_tick >= total {
-            return Err(ctx.invalid(
-                &at(if f.at.is_some() { "at" } else { "at_tick" }),
-                format!("starts at tick {start_tick}, after the run ends (tick {total})"),
-            ));
-        }
-        let length = match (f.duration, f.duration_ticks) {
-            (Some(_), Some(_)) => {
-                return Err(ctx.invalid(
-                    &at("duration_ticks"),
-                    "give `duration` (seconds) or `duration_ticks`, not both",
-                ))
-            }
-            (Some(s), None) if s > 0.0 => Some(to_ticks(s, dt).max(1)),
-            (Some(s), None) => {
-                return Err(ctx.invalid(&at("duration"), format!("must be > 0 s; got {s}")))
-            }
-            (None, Some(0)) => return Err(ctx.invalid(&at("duration_ticks"), "must be ≥ 1")),
-            (None, Some(t)) => Some(t),
-            (None, None) => None,
-        };
-        let end_tick = length.map(|l| start_tick + l);
-        let agent = |required: bool| -> Result<Option<usize>, ScenarioError> {
-            match f.agent {
-                Some(a) if (1..=n).contains(&a) => Ok(Some(a - 1)),
-                Some(a) => Err(ctx.invalid(
-                    &at("agent"),
-                    format!("follower {a} does not exist (followers are numbered 1..={n})"),
-                )),
-                None if required => Err(ctx.invalid_here(
-                    &format!("faults[{k}]"),
-                    "this fault needs `agent = FOLLOWER` (1-based)",
-                )),
-                None => Ok(None),
-            }
-        };
-        // Links: `link`, `links`, or every outgoing link of `agent`.
-        let links = |ctx: &Ctx<'_>| -> Result<Vec<(usize, usize)>, ScenarioError> {
-            let mut list: Vec<(String, [usize; 2])> = Vec::new();
-            if let Some(l) = f.link {
-                list.push((at("link"), l));
-            }
-            if let Some(ls) = &f.links {
-                for (q, l) in ls.iter().enumerate() {
-                    list.push((format!("faults[{k}].links[{q}]"), *l));
-                }
-            }
-            let mut out = Vec::new();
-            for (path, [a, b]) in list {
-                for x in [a, b] {
-                    if !(1..=n).contains(&x) {
-                        return Err(ctx.invalid(
-                            &path,
-                            format!("follower {x} does not exist (followers are numbered 1..={n})"),
-                        ));
-                    }
-                }
-                if !graph.neighbours(b - 1).contains(&(a - 1)) {
-                    return Err(ctx.invalid(
-                        &path,
-                        format!("{a} → {b} is not a link of the graph (graph.edges): follower {b} does not hear follower {a}"),
-                    ));
-                }
-                out.push((a - 1, b - 1));
-            }
-            if out.is_empty() {
-                if let Some(a) = agent(false)? {
-                    out = graph.neighbours(a).into_iter().map(|j| (a, j)).collect();
-                    if out.is_empty() {
-                        return Err(ctx.invalid(
-                            &at("agent"),
-                            format!("follower {} has no outgoing links", a + 1),
-                        ));
-                    }
-                }
-            }
-            if out.is_empty() {
-                return Err(ctx.invalid_here(
-                    &format!("faults[{k}]"),
-                    "this fault needs `link = [FROM, TO]`, `links = [[FROM, TO], ...]` or `agent = FOLLOWER` (all its outgoing links)",
-                ));
-            }
-            out.sort_unstable();
-            out.dedup();
-            Ok(out)
-        };
-        let kind = match f.kind {
+        out.push(one.resolve(total)?);
+    }
+    out.sort_by_key(|f| f.start_tick);
+    Ok(out)
+}
+
+/// One `[[faults]]` table (`faults[k]`) and what resolving it needs.
+struct OneFault<'a> {
+    ctx: &'a Ctx<'a>,
+    k: usize,
+    f: &'a FaultSection,
+    graph: &'a Graph,
+    n: usize,
+    dt: f64,
+}
+
+impl OneFault<'_> {
+    /// Key path of `field` in this fault's table.
+    fn at(&self, field: &str) -> String {
+        format!("faults[{}].{field}", self.k)
+    }
+
+    /// An error about the whole table (a key it lacks).
+    fn here(&self, message: &str) -> ScenarioError {
+        self.ctx
+            .invalid_here(&format!("faults[{}]", self.k), message)
+    }
+
+    fn resolve(&self, total: u64) -> Result<Fault, ScenarioError> {
+        let start_tick = self.start_tick(total)?;
+        let end_tick = self.length()?.map(|l| start_tick + l);
+        let kind = match self.f.kind {
             FileFaultKind::Kill => FaultKind::Kill {
-                agent: agent(true)?.unwrap_or_default(),
+                agent: self.agent(true)?.unwrap_or_default(),
             },
-            FileFaultKind::Stall => {
-                if end_tick.is_none() {
-                    return Err(ctx.invalid_here(
-                        &format!("faults[{k}]"),
-                        "a stall needs a `duration` (SIGSTOP for that long, then SIGCONT)",
-                    ));
-                }
-                FaultKind::Stall {
-                    agent: agent(true)?.unwrap_or_default(),
-                }
-            }
-            FileFaultKind::Delay => {
-                let ticks = match (f.delay, f.delay_ticks) {
-                    (Some(_), Some(_)) => {
-                        return Err(ctx.invalid(
-                            &at("delay_ticks"),
-                            "give `delay` (seconds) or `delay_ticks`, not both",
-                        ))
-                    }
-                    (Some(s), None) if s > 0.0 => to_ticks(s, dt).max(1) as u32,
-                    (Some(s), None) => {
-                        return Err(ctx.invalid(&at("delay"), format!("must be > 0 s; got {s}")))
-                    }
-                    (None, Some(0)) => return Err(ctx.invalid(&at("delay_ticks"), "must be ≥ 1")),
-                    (None, Some(t)) => t,
-                    (None, None) => {
-                        return Err(ctx.invalid_here(
-                            &format!("faults[{k}]"),
-                            "a delay needs `delay = SECONDS` or `delay_ticks = N`",
-                        ))
-                    }
-                };
-                FaultKind::Delay {
-                    links: links(ctx)?,
-                    ticks,
-                }
-            }
-            FileFaultKind::Drop => {
-                let p = f.probability.ok_or_else(|| {
-                    ctx.invalid_here(
-                        &format!("faults[{k}]"),
-                        "a drop needs `probability` in [0, 1]",
-                    )
-                })?;
-                if !(0.0..=1.0).contains(&p) {
-                    return Err(
-                        ctx.invalid(&at("probability"), format!("must be in [0, 1]; got {p}"))
-                    );
-                }
-                FaultKind::Drop {
-                    links: links(ctx)?,
-                    probability: p,
-                    seed: f.seed.unwrap_or(k as u64 + 1),
-                }
-            }
-            FileFaultKind::Partition => FaultKind::Partition { links: links(ctx)? },
+            FileFaultKind::Stall => self.stall(end_tick)?,
+            FileFaultKind::Delay => FaultKind::Delay {
+                ticks: self.delay_ticks()?,
+                links: self.links()?,
+            },
+            FileFaultKind::Drop => self.drop()?,
+            FileFaultKind::Partition => FaultKind::Partition {
+                links: self.links()?,
+            },
             FileFaultKind::Corrupt => FaultKind::Corrupt {
-                agent: agent(true)?.unwrap_or_default(),
-                how: match f.corrupt {
+                agent: self.agent(true)?.unwrap_or_default(),
+                how: match self.f.corrupt {
                     Some(FileCorruption::NonFinite) | None => Corruption::NonFinite,
                     Some(FileCorruption::OutOfBounds) => Corruption::OutOfBounds,
                     Some(FileCorruption::OutOfOrder) => Corruption::OutOfOrder,
                 },
             },
         };
-        // Keys that mean nothing for this kind are errors, not silently ignored.
+        self.check_keys(&kind)?;
+        Ok(Fault {
+            start_tick,
+            end_tick,
+            kind,
+        })
+    }
+
+    /// `at` (seconds) or `at_tick`, before the end of the run (`total` ticks).
+    fn start_tick(&self, total: u64) -> Result<u64, ScenarioError> {
+        let f = self.f;
+        let start_tick = match (f.at, f.at_tick) {
+            (Some(_), Some(_)) => {
+                return Err(self.ctx.invalid(
+                    &self.at("at_tick"),
+                    "give `at` (seconds) or `at_tick`, not both",
+                ))
+            }
+            (Some(s), None) => {
+                if s < 0.0 {
+                    return Err(self
+                        .ctx
+                        .invalid(&self.at("at"), format!("must be ≥ 0 s; got {s}")));
+                }
+                to_ticks(s, self.dt)
+            }
+            (None, Some(t)) => t,
+            (None, None) => {
+                return Err(self.here("a fault needs a start: `at = SECONDS` or `at_tick = TICK`"))
+            }
+        };
+        if start_tick >= total {
+            return Err(self.ctx.invalid(
+                &self.at(if f.at.is_some() { "at" } else { "at_tick" }),
+                format!("starts at tick {start_tick}, after the run ends (tick {total})"),
+            ));
+        }
+        Ok(start_tick)
+    }
+
+    /// `duration` (seconds) or `duration_ticks` in ticks (None: to the end).
+    fn length(&self) -> Result<Option<u64>, ScenarioError> {
+        match (self.f.duration, self.f.duration_ticks) {
+            (Some(_), Some(_)) => Err(self.ctx.invalid(
+                &self.at("duration_ticks"),
+                "give `duration` (seconds) or `duration_ticks`, not both",
+            )),
+            (Some(s), None) if s > 0.0 => Ok(Some(to_ticks(s, self.dt).max(1))),
+            (Some(s), None) => Err(self
+                .ctx
+                .invalid(&self.at("duration"), format!("must be > 0 s; got {s}"))),
+            (None, Some(0)) => Err(self.ctx.invalid(&self.at("duration_ticks"), "must be ≥ 1")),
+            (None, Some(t)) => Ok(Some(t)),
+            (None, None) => Ok(None),
+        }
+    }
+
+    /// `agent` (1-based in the file), 0-based; `required`: an error if absent.
+    fn agent(&self, required: bool) -> Result<Option<usize>, ScenarioError> {
+        let n = self.n;
+        match self.f.agent {
+            Some(a) if (1..=n).contains(&a) => Ok(Some(a - 1)),
+            Some(a) => Err(self.ctx.invalid(
+                &self.at("agent"),
+                format!("follower {a} does not exist (followers are numbered 1..={n})"),
+            )),
+            None if required => Err(self.here("this fault needs `agent = FOLLOWER` (1-based)")),
+            None => Ok(None),
+        }
+    }
+
+    /// Links: `link`, `links`, or every outgoing link of `agent`; 0-based
+    /// (from, to) pairs, sorted, without duplicates.
+    fn links(&self) -> Result<Vec<(usize, usize)>, ScenarioError> {
+        let f = self.f;
+        let mut list: Vec<(String, [usize; 2])> = Vec::new();
+        if let Some(l) = f.link {
+            list.push((self.at("link"), l));
+        }
+        if let Some(ls) = &f.links {
+            for (q, l) in ls.iter().enumerate() {
+                list.push((format!("faults[{}].links[{q}]", self.k), *l));
+            }
+        }
+        let mut out = Vec::new();
+        for (path, pair) in list {
+            out.push(self.link(&path, pair)?);
+        }
+        if out.is_empty() {
+            if let Some(a) = self.agent(false)? {
+                out = self
+                    .graph
+                    .neighbours(a)
+                    .into_iter()
+                    .map(|j| (a, j))
+                    .collect();
+                if out.is_empty() {
+                    return Err(self.ctx.invalid(
+                        &self.at("agent"),
+                        format!("follower {} has no outgoing links", a + 1),
+                    ));
+                }
+            }
+        }
+        if out.is_empty() {
+            return Err(self.here(
+                "this fault needs `link = [FROM, TO]`, `links = [[FROM, TO], ...]` or `agent = FOLLOWER` (all its outgoing links)",
+            ));
+        }
+        out.sort_unstable();
+        out.dedup();
+        Ok(out)
+    }
+
+    /// One directed link `[FROM, TO]` at `path`: both followers exist and TO
+    /// hears FROM in the graph.
+    fn link(&self, path: &str, [a, b]: [usize; 2]) -> Result<(usize, usize), ScenarioError> {
+        let n = self.n;
+        for x in [a, b] {
+            if !(1..=n).contains(&x) {
+                return Err(self.ctx.invalid(
+                    path,
+                    format!("follower {x} does not exist (followers are numbered 1..={n})"),
+                ));
+            }
+        }
+        if !self.graph.neighbours(b - 1).contains(&(a - 1)) {
+            return Err(self.ctx.invalid(
+                path,
+                format!("{a} → {b} is not a link of the graph (graph.edges): follower {b} does not hear follower {a}"),
+            ));
+        }
+        Ok((a - 1, b - 1))
+    }
+
+    fn stall(&self, end_tick: Option<u64>) -> Result<FaultKind, ScenarioError> {
+        if end_tick.is_none() {
+            return Err(
+                self.here("a stall needs a `duration` (SIGSTOP for that long, then SIGCONT)")
+            );
+        }
+        Ok(FaultKind::Stall {
+            agent: self.agent(true)?.unwrap_or_default(),
+        })
+    }
+
+    /// `delay` (seconds) or `delay_ticks`, in ticks.
+    fn delay_ticks(&self) -> Result<u32, ScenarioError> {
+        match (self.f.delay, self.f.delay_ticks) {
+            (Some(_), Some(_)) => Err(self.ctx.invalid(
+                &self.at("delay_ticks"),
+                "give `delay` (seconds) or `delay_ticks`, not both",
+            )),
+            (Some(s), None) if s > 0.0 => Ok(to_ticks(s, self.dt).max(1) as u32),
+            (Some(s), None) => Err(self
+                .ctx
+                .invalid(&self.at("delay"), format!("must be > 0 s; got {s}"))),
+            (None, Some(0)) => Err(self.ctx.invalid(&self.at("delay_ticks"), "must be ≥ 1")),
+            (None, Some(t)) => Ok(t),
+            (None, None) => Err(self.here("a delay needs `delay = SECONDS` or `delay_ticks = N`")),
+        }
+    }
+
+    fn drop(&self) -> Result<FaultKind, ScenarioError> {
+        let p = self
+            .f
+            .probability
+            .ok_or_else(|| self.here("a drop needs `probability` in [0, 1]"))?;
+        if !(0.0..=1.0).contains(&p) {
+            return Err(self.ctx.invalid(
+                &self.at("probability"),
+                format!("must be in [0, 1]; got {p}"),
+            ));
+        }
+        Ok(FaultKind::Drop {
+            links: self.links()?,
+            probability: p,
+            seed: self.f.seed.unwrap_or(self.k as u64 + 1),
+        })
+    }
+
+    /// Keys that mean nothing for this kind are errors, not silently ignored.
+    fn check_keys(&self, kind: &FaultKind) -> Result<(), ScenarioError> {
+        let f = self.f;
         let allowed: &[&str] = match f.kind {
             FileFaultKind::Kill | FileFaultKind::Stall => &["agent"],
             FileFaultKind::Delay => &["agent", "link", "links", "delay", "delay_ticks"],
@@ -259,20 +327,14 @@ pub(crate) fn resolve(
         ];
         for (key, is) in present {
             if is && !allowed.contains(&key) {
-                return Err(ctx.invalid(
-                    &at(key),
+                return Err(self.ctx.invalid(
+                    &self.at(key),
                     format!("`{key}` does not apply to a `{}` fault", kind.name()),
                 ));
             }
         }
-        out.push(Fault {
-            start_tick,
-            end_tick,
-            kind,
-        });
+        Ok(())
     }
-    out.sort_by_key(|f| f.start_tick);
-    Ok(out)
 }
 
 #[cfg(test)]
