@@ -6,7 +6,7 @@
 
 use serde::Deserialize;
 
-use crate::file::Ctx;
+use crate::file::{num, Ctx, Exact};
 use crate::model::{Corruption, Fault, FaultKind, Graph};
 use crate::ScenarioError;
 
@@ -38,8 +38,8 @@ pub(crate) struct FaultSection {
     duration: Option<f64>,
     duration_ticks: Option<u64>,
     agent: Option<usize>,
-    link: Option<[usize; 2]>,
-    links: Option<Vec<[usize; 2]>>,
+    link: Option<Exact<usize, 2>>,
+    links: Option<Vec<Exact<usize, 2>>>,
     delay: Option<f64>,
     delay_ticks: Option<u32>,
     probability: Option<f64>,
@@ -101,7 +101,10 @@ impl OneFault<'_> {
 
     fn resolve(&self, total: u64) -> Result<Fault, ScenarioError> {
         let start_tick = self.start_tick(total)?;
-        let end_tick = self.length()?.map(|l| start_tick + l);
+        let end_tick = match self.length()? {
+            Some(l) => Some(self.end_tick(start_tick, l)?),
+            None => None,
+        };
         let kind = match self.f.kind {
             FileFaultKind::Kill => FaultKind::Kill {
                 agent: self.agent(true)?.unwrap_or_default(),
@@ -181,6 +184,25 @@ impl OneFault<'_> {
         }
     }
 
+    /// Last tick + 1 of a fault starting at `start` and lasting `length`
+    /// ticks; a length that overflows the tick counter is an error.
+    fn end_tick(&self, start: u64, length: u64) -> Result<u64, ScenarioError> {
+        start.checked_add(length).ok_or_else(|| {
+            let key = if self.f.duration.is_some() {
+                "duration"
+            } else {
+                "duration_ticks"
+            };
+            self.ctx.invalid(
+                &self.at(key),
+                format!(
+                    "is too long: the fault's end (start tick {start} + its length in ticks) \
+                     does not fit the 64-bit tick counter"
+                ),
+            )
+        })
+    }
+
     /// `agent` (1-based in the file), 0-based; `required`: an error if absent.
     fn agent(&self, required: bool) -> Result<Option<usize>, ScenarioError> {
         let n = self.n;
@@ -199,13 +221,19 @@ impl OneFault<'_> {
     /// (from, to) pairs, sorted, without duplicates.
     fn links(&self) -> Result<Vec<(usize, usize)>, ScenarioError> {
         let f = self.f;
+        if f.agent.is_some() && (f.link.is_some() || f.links.is_some()) {
+            return Err(self.ctx.invalid(
+                &self.at("agent"),
+                "give `agent` (all its outgoing links) or `link`/`links`, not both",
+            ));
+        }
         let mut list: Vec<(String, [usize; 2])> = Vec::new();
-        if let Some(l) = f.link {
-            list.push((self.at("link"), l));
+        if let Some(l) = &f.link {
+            list.push((self.at("link"), l.0));
         }
         if let Some(ls) = &f.links {
             for (q, l) in ls.iter().enumerate() {
-                list.push((format!("faults[{}].links[{q}]", self.k), *l));
+                list.push((format!("faults[{}].links[{q}]", self.k), l.0));
             }
         }
         let mut out = Vec::new();
@@ -277,7 +305,19 @@ impl OneFault<'_> {
                 &self.at("delay_ticks"),
                 "give `delay` (seconds) or `delay_ticks`, not both",
             )),
-            (Some(s), None) if s > 0.0 => Ok(to_ticks(s, self.dt).max(1) as u32),
+            (Some(s), None) if s > 0.0 => {
+                let ticks = to_ticks(s, self.dt).max(1);
+                u32::try_from(ticks).map_err(|_| {
+                    self.ctx.invalid(
+                        &self.at("delay"),
+                        format!(
+                            "must be at most {} ticks (the range of `delay_ticks`); got {s} s = {} ticks",
+                            u32::MAX,
+                            num(s / self.dt)
+                        ),
+                    )
+                })
+            }
             (Some(s), None) => Err(self
                 .ctx
                 .invalid(&self.at("delay"), format!("must be > 0 s; got {s}"))),

@@ -17,7 +17,8 @@ pub mod overrides;
 pub use file::{
     leader_accel_bound, DEFAULT_CONTROL, DEFAULT_DAMPING, DEFAULT_DELTA2, DEFAULT_DO,
     DEFAULT_FOLLOWER_RADIUS, DEFAULT_LAMBDA, DEFAULT_MASS, DEFAULT_OBSERVER, DEFAULT_RUNTIME,
-    DEFAULT_SLACK_WEIGHT, DEFAULT_U_MAX, MAX_RANDOM_TERMS_PER_AXIS,
+    DEFAULT_SLACK_WEIGHT, DEFAULT_U_MAX, MAX_DT, MAX_DURATION, MAX_RANDOM_TERMS_PER_AXIS,
+    MAX_RK4_LAMBDA_H, MAX_SUBSTEPS, MAX_TICKS, MIN_DT,
 };
 pub use model::*;
 pub use overrides::Override;
@@ -63,10 +64,7 @@ pub enum ScenarioError {
 
 /// Read, parse and validate the scenario file at `path`.
 pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-    let text = std::fs::read_to_string(path).map_err(|reason| ScenarioError::Io {
-        file: path.display().to_string(),
-        reason,
-    })?;
+    let text = read(path)?;
     parse(&text, &path.display().to_string())
 }
 
@@ -77,12 +75,19 @@ pub fn load_with(path: &Path, overrides: &[Override]) -> Result<Scenario, Scenar
         return load(path);
     }
     let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|reason| ScenarioError::Io {
-        file: origin.clone(),
-        reason,
-    })?;
+    let text = read(path)?;
     let edited = overrides::apply(&text, &origin, overrides)?;
     parse(&edited, &origin)
+}
+
+/// The file's text; invalid UTF-8 is a `Syntax` error at its line and column.
+fn read(path: &Path) -> Result<String, ScenarioError> {
+    let file = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|reason| ScenarioError::Io {
+        file: file.clone(),
+        reason,
+    })?;
+    file::decode(bytes, &file)
 }
 
 /// Parse and validate scenario text; `origin` names the file in errors.

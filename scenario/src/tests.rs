@@ -1007,3 +1007,5 @@ fn numbers_in_messages_are_compact() {
     assert_eq!(num(2.0e9), "2e9");
     assert_eq!(num(0.0), "0");
 }
+
+mod limits;

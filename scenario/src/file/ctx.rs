@@ -83,6 +83,50 @@ impl Ctx<'_> {
         }
     }
 
+    /// `value`, derived from the key at `path` (`what` says how), must be a
+    /// finite number: finite inputs can still overflow on the way.
+    pub(super) fn derived_finite(
+        &self,
+        path: &str,
+        what: &str,
+        value: f64,
+    ) -> Result<f64, ScenarioError> {
+        if value.is_finite() {
+            Ok(value)
+        } else {
+            Err(self.invalid(
+                path,
+                format!("{what} = {} is not a finite number", num(value)),
+            ))
+        }
+    }
+
+    /// A distance from the origin bounded by the sum of `terms` (key path,
+    /// metres it contributes) must have a finite square, as h = |p − p_ob|²
+    /// (32) squares distances; the error is at the key of the largest term.
+    pub(super) fn reach_finite(
+        &self,
+        what: &str,
+        terms: &[(&str, f64)],
+    ) -> Result<(), ScenarioError> {
+        let reach: f64 = terms.iter().map(|(_, m)| m).sum();
+        if (reach * reach).is_finite() {
+            return Ok(());
+        }
+        let (path, part) = terms
+            .iter()
+            .fold(terms[0], |best, t| if t.1 > best.1 { *t } else { best });
+        Err(self.invalid(
+            path,
+            format!(
+                "{what} reaches up to {} m (this key: {} m); its square, used by h = |p − p_ob|² (32), \
+                 is not a finite number",
+                num(reach),
+                num(part)
+            ),
+        ))
+    }
+
     pub(super) fn non_negative(&self, path: &str, v: f64, why: &str) -> Result<f64, ScenarioError> {
         if v >= 0.0 {
             Ok(v)

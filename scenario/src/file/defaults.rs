@@ -1,5 +1,6 @@
 //! Defaults of the optional keys: the values of `scenarios/paper.toml`
-//! (paper Section 5 plus the choices of DESIGN.md).
+//! (paper Section 5 plus the choices of DESIGN.md); and the limits of the
+//! format that keep a run finite and its numbers representable.
 
 use crate::model::{ControlGains, DoGains, ObserverGains, ObserverInit, Runtime, Vec3};
 
@@ -56,3 +57,18 @@ pub const DEFAULT_DAMPING: Vec3 = [0.01, 0.01, 0.01];
 
 /// Upper bound on `disturbance.terms_per_axis` for `kind = "random"`.
 pub const MAX_RANDOM_TERMS_PER_AXIS: u32 = 64;
+
+/// Shortest tick `scenario.dt` (s): 1 µs.
+pub const MIN_DT: f64 = 1e-6;
+/// Longest tick `scenario.dt` (s): the runtime is a 1 kHz-class loop.
+pub const MAX_DT: f64 = 1.0;
+/// Longest simulated time `scenario.duration` (s), about 11.6 days.
+pub const MAX_DURATION: f64 = 1e6;
+/// Most ticks a run may last, `round(duration / dt)`.
+pub const MAX_TICKS: u64 = 1_000_000_000;
+/// Most RK4 sub-steps per tick, `scenario.substeps`.
+pub const MAX_SUBSTEPS: u32 = 1000;
+/// Largest λ·h a follower may have, with λ = K_j/m its damping rate on an
+/// axis and h = dt/substeps the RK4 step; classical RK4 is stable on the
+/// negative real axis up to λ·h ≈ 2.785 (see `followers::check_rk4`).
+pub const MAX_RK4_LAMBDA_H: f64 = 2.5;

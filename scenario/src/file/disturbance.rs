@@ -59,7 +59,21 @@ fn resolve_sinusoids(
             follower_phase: t.follower_phase.unwrap_or(0.0),
         })
         .collect();
-    Ok(Disturbance { terms })
+    let out = Disturbance { terms };
+    let largest = |key: fn(&SineTerm) -> f64| {
+        (0..out.terms.len())
+            .max_by(|a, b| key(&out.terms[*a]).total_cmp(&key(&out.terms[*b])))
+            .unwrap_or(0)
+    };
+    let k = largest(|t| t.amplitude.abs());
+    check_bound_finite(ctx, &format!("disturbance.terms[{k}].amplitude"), &out)?;
+    let k = largest(|t| (t.amplitude * t.omega).abs());
+    let key = match out.terms.get(k) {
+        Some(t) if t.omega.abs() > t.amplitude.abs() => "omega",
+        _ => "amplitude",
+    };
+    check_rate_bound_finite(ctx, &format!("disturbance.terms[{k}].{key}"), &out)?;
+    Ok(out)
 }
 
 fn resolve_random(
@@ -94,7 +108,40 @@ fn resolve_random(
         }
     }
     let seed = d.seed.unwrap_or(scenario_seed);
-    Ok(random_disturbance(seed, per_axis, amax, omax))
+    let out = random_disturbance(seed, per_axis, amax, omax);
+    let peak = |v: Vec3| v.iter().fold(0.0f64, |m, x| m.max(*x));
+    check_bound_finite(ctx, "disturbance.amplitude_max", &out)?;
+    let rate_key = if peak(omax) > peak(amax) {
+        "disturbance.omega_max"
+    } else {
+        "disturbance.amplitude_max"
+    };
+    check_rate_bound_finite(ctx, rate_key, &out)?;
+    Ok(out)
+}
+
+/// ‖Θ‖'s bound (the default of `safety.delta1`) must be a finite number.
+fn check_bound_finite(ctx: &Ctx<'_>, path: &str, d: &Disturbance) -> Result<(), ScenarioError> {
+    ctx.derived_finite(
+        path,
+        "the disturbance bound ‖Θ‖ ≤ sqrt(Σ_axis (Σ|a|)²)",
+        d.bound(),
+    )?;
+    Ok(())
+}
+
+/// ‖Θ̇‖'s bound (compared with η3 by Lemma 3) must be a finite number.
+fn check_rate_bound_finite(
+    ctx: &Ctx<'_>,
+    path: &str,
+    d: &Disturbance,
+) -> Result<(), ScenarioError> {
+    ctx.derived_finite(
+        path,
+        "the disturbance rate bound ‖Θ̇‖ ≤ sqrt(Σ_axis (Σ|a ω|)²)",
+        d.rate_bound(),
+    )?;
+    Ok(())
 }
 
 /// Draw explicit sine terms with a ChaCha8 generator seeded by `seed`: per

@@ -4,7 +4,7 @@
 use std::collections::{BTreeSet, VecDeque};
 
 use super::ctx::Ctx;
-use super::schema::GraphSection;
+use super::schema::{Exact, GraphSection};
 use crate::model::Graph;
 use crate::ScenarioError;
 
@@ -54,12 +54,12 @@ fn resolve_leader_edges(
 /// returned 0-based.
 fn resolve_edges(
     ctx: &Ctx<'_>,
-    list: &[[usize; 2]],
+    list: &[Exact<usize, 2>],
     n: usize,
 ) -> Result<Vec<(usize, usize)>, ScenarioError> {
     let mut edges = Vec::new();
     let mut seen = BTreeSet::new();
-    for (k, &[a, b]) in list.iter().enumerate() {
+    for (k, &Exact([a, b])) in list.iter().enumerate() {
         let path = format!("graph.edges[{k}]");
         for (side, x) in [(0usize, a), (1, b)] {
             if x == 0 {

@@ -1,6 +1,7 @@
 //! `[leader]`: the virtual leader's trajectory and its acceleration bound ρ.
 
 use super::ctx::{kind_fields_check, num, require, Ctx};
+use super::geom::{dist3, l1};
 use super::schema::{LeaderKind, LeaderSection};
 use crate::model::{Leader, Vec3};
 use crate::ScenarioError;
@@ -38,7 +39,7 @@ fn resolve_helix(
         &["center", "radius", "omega", "phase", "z0", "climb_rate"],
         present,
     )?;
-    let center = require(ctx, "leader", "center", k, &l.center)?;
+    let center = require(ctx, "leader", "center", k, &l.center)?.0;
     let radius = require(ctx, "leader", "radius", k, &l.radius)?;
     let omega = require(ctx, "leader", "omega", k, &l.omega)?;
     ctx.non_negative("leader.radius", radius, "helix radius")?;
@@ -59,9 +60,9 @@ fn resolve_constant_velocity(
 ) -> Result<Leader, ScenarioError> {
     let k = "constant_velocity";
     kind_fields_check(ctx, "leader", k, &["p0", "velocity"], present)?;
-    let velocity = require(ctx, "leader", "velocity", k, &l.velocity)?;
+    let velocity = require(ctx, "leader", "velocity", k, &l.velocity)?.0;
     Ok(Leader::ConstantVelocity {
-        p0: l.p0.unwrap_or([0.0; 3]),
+        p0: l.p0.as_ref().map_or([0.0; 3], |p| p.0),
         velocity,
     })
 }
@@ -73,7 +74,10 @@ fn resolve_waypoints(
 ) -> Result<Leader, ScenarioError> {
     let k = "waypoints";
     kind_fields_check(ctx, "leader", k, &["points", "times"], present)?;
-    let points = require(ctx, "leader", "points", k, &l.points)?;
+    let points: Vec<Vec3> = require(ctx, "leader", "points", k, &l.points)?
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
     let times = require(ctx, "leader", "times", k, &l.times)?;
     if points.len() < 2 {
         return Err(ctx.invalid(
@@ -131,15 +135,89 @@ pub fn leader_accel_bound(leader: &Leader) -> f64 {
         Leader::Waypoints { points, times } => {
             let mut rho = 0.0f64;
             for w in 1..points.len().min(times.len()) {
-                let dp = dist3(&points[w], &points[w - 1]);
-                let t = times[w] - times[w - 1];
-                if t > 0.0 {
-                    rho = rho.max(10.0 / 3f64.sqrt() * dp / (t * t));
+                if let Some(a) = segment_accel(points, times, w) {
+                    rho = rho.max(a);
                 }
             }
             rho
         }
     }
+}
+
+/// Peak acceleration (10/√3)|Δp|/T² of waypoint segment `w` (from point
+/// w − 1 to point w); None when its duration T is not positive.
+fn segment_accel(points: &[Vec3], times: &[f64], w: usize) -> Option<f64> {
+    let dp = dist3(&points[w], &points[w - 1]);
+    let t = times[w] - times[w - 1];
+    (t > 0.0).then(|| 10.0 / 3f64.sqrt() * dp / (t * t))
+}
+
+/// The quantities derived from the leader's trajectory must be finite
+/// numbers: ρ (Assumption 2, compared with k3 by Lemma 4), and the square of
+/// the distance from the origin the leader reaches during a run of
+/// `duration` seconds (h = |p − p_ob|² (32) squares distances of the
+/// followers that track it). Reported at the key that makes them overflow.
+pub(super) fn check_leader_finite(
+    ctx: &Ctx<'_>,
+    leader: &Leader,
+    duration: f64,
+) -> Result<(), ScenarioError> {
+    let what = "the leader's distance from the origin during the run";
+    match leader {
+        Leader::Helix {
+            center,
+            radius,
+            z0,
+            climb_rate,
+            ..
+        } => {
+            ctx.reach_finite(
+                what,
+                &[
+                    ("leader.center", l1(center)),
+                    ("leader.radius", *radius),
+                    ("leader.z0", z0.abs()),
+                    ("leader.climb_rate", climb_rate.abs() * duration),
+                ],
+            )?;
+            ctx.derived_finite(
+                "leader.omega",
+                &format!(
+                    "the leader's acceleration bound ρ ({})",
+                    rho_explanation(leader)
+                ),
+                leader_accel_bound(leader),
+            )?;
+        }
+        Leader::ConstantVelocity { p0, velocity } => ctx.reach_finite(
+            what,
+            &[
+                ("leader.p0", l1(p0)),
+                ("leader.velocity", l1(velocity) * duration),
+            ],
+        )?,
+        Leader::Waypoints { points, times } => {
+            for (w, p) in points.iter().enumerate() {
+                ctx.reach_finite(what, &[(&format!("leader.points[{w}]"), l1(p))])?;
+            }
+            for w in 1..points.len() {
+                let path = if dist3(&points[w], &points[w - 1]).is_finite() {
+                    format!("leader.times[{w}]")
+                } else {
+                    format!("leader.points[{w}]")
+                };
+                let a = segment_accel(points, times, w).unwrap_or(0.0);
+                ctx.derived_finite(
+                    &path,
+                    &format!(
+                        "the peak acceleration (10/√3)·|Δp|/T² of waypoint segment {w} (part of ρ, Assumption 2)"
+                    ),
+                    a,
+                )?;
+            }
+        }
+    }
+    Ok(())
 }
 
 pub(super) fn rho_explanation(leader: &Leader) -> String {
@@ -154,8 +232,4 @@ pub(super) fn rho_explanation(leader: &Leader) -> String {
             "waypoints with quintic segments: ρ = max over segments of (10/√3)·|Δp|/T²".to_string()
         }
     }
-}
-
-pub(super) fn dist3(a: &Vec3, b: &Vec3) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }

@@ -28,7 +28,8 @@
 //! choices of DESIGN.md), see the `DEFAULT_*` constants.
 //!
 //! Loading runs in four passes, each of which can stop with an error naming
-//! `FILE:LINE:COLUMN: FIELD`:
+//! `FILE:LINE:COLUMN: FIELD` (a file read from disk is first decoded as
+//! UTF-8 by [`decode`], which locates an invalid byte the same way):
 //! 1. `toml_edit` parses the text keeping spans (malformed TOML → `Syntax`);
 //! 2. `toml` deserialises it into the private structs of `schema` with
 //!    `deny_unknown_fields` (unknown keys, wrong types, missing keys → `Syntax`;
@@ -49,6 +50,7 @@ mod defaults;
 mod disturbance;
 mod followers;
 mod gains;
+mod geom;
 mod graph;
 mod leader;
 mod obstacles;
@@ -62,13 +64,41 @@ use crate::locate::{join_path, line_col, path_at, Seg};
 use crate::model::Scenario;
 use crate::ScenarioError;
 
-#[cfg(test)]
-pub(crate) use ctx::num;
-pub(crate) use ctx::Ctx;
 use ctx::Kind;
+pub(crate) use ctx::{num, Ctx};
 pub use defaults::*;
 pub use leader::leader_accel_bound;
+pub(crate) use schema::Exact;
 use schema::FileScenario;
+
+/// The text of a scenario file's `bytes`: UTF-8, else a `Syntax` error at
+/// the line and column of the first invalid byte (its field is the key the
+/// byte lies in, when the rest of the file parses, else `toml`).
+pub(crate) fn decode(bytes: Vec<u8>, origin: &str) -> Result<String, ScenarioError> {
+    let e = match String::from_utf8(bytes) {
+        Ok(text) => return Ok(text),
+        Err(e) => e,
+    };
+    let offset = e.utf8_error().valid_up_to();
+    let bad = e.as_bytes()[offset];
+    // The prefix before `offset` is unchanged by the lossy conversion.
+    let text = String::from_utf8_lossy(e.as_bytes());
+    let (line, column) = line_col(&text, offset);
+    let path = toml_edit::Document::parse(text.as_ref())
+        .map(|doc| path_at(doc.as_item(), offset))
+        .unwrap_or_default();
+    Err(ScenarioError::Syntax {
+        file: origin.to_string(),
+        line,
+        column,
+        field: if path.is_empty() {
+            "toml".to_string()
+        } else {
+            join_path(&path)
+        },
+        message: format!("invalid UTF-8 (byte 0x{bad:02x}); a scenario file must be UTF-8 text"),
+    })
+}
 
 /// Parse and validate; see the module documentation for the passes.
 pub(crate) fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {

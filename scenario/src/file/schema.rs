@@ -1,6 +1,8 @@
 //! The file schema: the private structs `toml` deserialises the text into
 //! (pass 2), every table with `deny_unknown_fields`.
 
+use std::marker::PhantomData;
+
 use serde::Deserialize;
 
 use crate::model::Vec3;
@@ -69,29 +71,29 @@ pub(super) enum LeaderKind {
 #[serde(deny_unknown_fields)]
 pub(super) struct LeaderSection {
     pub(super) kind: LeaderKind,
-    pub(super) center: Option<[f64; 2]>,
+    pub(super) center: Option<Exact<f64, 2>>,
     pub(super) radius: Option<f64>,
     pub(super) omega: Option<f64>,
     pub(super) phase: Option<f64>,
     pub(super) z0: Option<f64>,
     pub(super) climb_rate: Option<f64>,
-    pub(super) p0: Option<Vec3>,
-    pub(super) velocity: Option<Vec3>,
-    pub(super) points: Option<Vec<Vec3>>,
+    pub(super) p0: Option<Xyz>,
+    pub(super) velocity: Option<Xyz>,
+    pub(super) points: Option<Vec<Xyz>>,
     pub(super) times: Option<Vec<f64>>,
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct FollowerSection {
-    pub(super) p0: Vec3,
+    pub(super) p0: Xyz,
     #[serde(default)]
-    pub(super) v0: Option<Vec3>,
-    pub(super) offset: Vec3,
+    pub(super) v0: Option<Xyz>,
+    pub(super) offset: Xyz,
     #[serde(default)]
     pub(super) mass: Option<f64>,
     #[serde(default)]
-    pub(super) damping: Option<Vec3>,
+    pub(super) damping: Option<Xyz>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -100,14 +102,14 @@ pub(super) struct GraphSection {
     #[serde(default)]
     pub(super) leader_edges: Vec<usize>,
     #[serde(default)]
-    pub(super) edges: Vec<[usize; 2]>,
+    pub(super) edges: Vec<Exact<usize, 2>>,
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct ObstacleSection {
-    pub(super) center: Option<Vec3>,
-    pub(super) position: Option<[Vec<f64>; 3]>,
+    pub(super) center: Option<Xyz>,
+    pub(super) position: Option<Exact<Vec<f64>, 3>>,
     pub(super) radius: f64,
 }
 
@@ -254,5 +256,50 @@ impl<'de> Deserialize<'de> for ScalarOrVec3 {
             }
         }
         d.deserialize_any(V)
+    }
+}
+
+/// A fixed-length array `[T; N]` that refuses extra elements as well as
+/// missing ones (`toml` fills a plain `[T; N]` from the first N elements
+/// and ignores the rest, so `center = [1, 2, 3]` would pass for two).
+#[derive(Debug, Clone)]
+pub(crate) struct Exact<T, const N: usize>(pub(crate) [T; N]);
+
+/// `[x, y, z]`.
+pub(super) type Xyz = Exact<f64, 3>;
+
+impl<'de, T: Deserialize<'de>, const N: usize> Deserialize<'de> for Exact<T, N> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V<T, const N: usize>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>, const N: usize> serde::de::Visitor<'de> for V<T, N> {
+            type Value = Exact<T, N>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "an array of length {N}")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Self::Value, A::Error> {
+                let mut items = Vec::with_capacity(N);
+                while items.len() < N {
+                    match a.next_element::<T>()? {
+                        Some(x) => items.push(x),
+                        None => return Err(serde::de::Error::invalid_length(items.len(), &self)),
+                    }
+                }
+                let mut len = N;
+                while a.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                    len += 1;
+                }
+                if len > N {
+                    return Err(serde::de::Error::invalid_length(len, &self));
+                }
+                match items.try_into() {
+                    Ok(array) => Ok(Exact(array)),
+                    Err(_) => Err(serde::de::Error::invalid_length(N, &self)),
+                }
+            }
+        }
+        d.deserialize_seq(V(PhantomData))
     }
 }
