@@ -30,11 +30,17 @@
 //! values that can be undefined are `Option`, serialised as `null`).
 
 use crate::obstacles::barrier;
-use crate::{Plant, World, V3};
+use crate::{FollowerState, Plant, World, V3};
 use hdrhistogram::Histogram;
-use scenario::{Scenario, Vec3};
+use scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
+
+mod metrics;
+
+pub use metrics::{
+    PlotSeries, QpMetrics, RunMetrics, SafetyMetrics, SettleMetric, TrackingMetrics,
+};
 
 /// The exact first line of `trajectory.csv` (without the newline).
 pub const CSV_HEADER: &str = "tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status";
@@ -50,8 +56,8 @@ const SOLVE_NS_MAX: u64 = 1_000_000_000_000;
 /// Target number of samples in [`PlotSeries`].
 pub const SERIES_SAMPLES: u64 = 3000;
 
-/// Outcome of an agent's safety QP in one tick. Mirrors `agent::QpStatus`
-/// (the plant does not depend on the agent crate).
+/// Outcome of an agent's safety QP in one tick: the plant's own copy of
+/// `agent::QpStatus` (the plant does not depend on the agent crate).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum QpOutcome {
     /// Filter disabled: u = clamp(u_n, U).
@@ -159,140 +165,6 @@ pub enum RecordError {
     Histogram(String),
 }
 
-/// "First time a condition holds" and "since when it has held until the end".
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct SettleMetric {
-    /// First t at which the condition held (null: never).
-    pub settle_time_s: Option<f64>,
-    /// Start of the final unbroken stretch in which the condition held, up to
-    /// and including the last recorded tick (null: it did not hold at the end).
-    pub settled_since_s: Option<f64>,
-}
-
-/// Safety metrics over every recorded tick.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct SafetyMetrics {
-    /// min over followers, obstacles and t of h = |p_i − p_ob|² − d_ob² (m²); null without obstacles.
-    pub min_h: Option<f64>,
-    /// [agent][obstacle] (0-based indices) minimum of h over t (m²); empty if no tick was recorded.
-    pub min_h_per_agent_obstacle: Vec<Vec<f64>>,
-    /// [agent][obstacle] the first t at which that minimum occurred (s).
-    pub min_h_time_s: Vec<Vec<f64>>,
-    /// Number of (tick, agent, obstacle) triples with h < 0 (unit: follower-obstacle-ticks).
-    pub violations: u64,
-    /// Number of ticks at which at least one h < 0.
-    pub violating_ticks: u64,
-    /// min over follower pairs and t of |p_i − p_j| (m); null with fewer than 2 followers.
-    pub min_inter_agent_distance: Option<f64>,
-    /// The first t of that minimum (s).
-    pub min_inter_agent_time_s: Option<f64>,
-    /// The pair of that minimum, 1-based follower numbers.
-    pub min_inter_agent_pair: Option<[usize; 2]>,
-}
-
-/// Formation-tracking metrics (err against the TRUE leader).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct TrackingMetrics {
-    /// First t with max_i err < 0.1 m (null: never).
-    pub settle_time_s: Option<f64>,
-    /// Start of the final stretch with max_i err < 0.1 m (null: not settled at the end).
-    pub settled_since_s: Option<f64>,
-    /// max_i err at the last recorded tick (m; NaN errors are left out and counted in
-    /// [`RunMetrics::non_finite_values`]).
-    pub final_error_m: f64,
-    /// max over i and t of err (m).
-    pub max_error_m: f64,
-    /// First t of that maximum (s).
-    pub max_error_time_s: f64,
-}
-
-/// QP statistics over every (tick, agent) report.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct QpMetrics {
-    /// Reports with a solve attempt (Solved | Relaxed | Failed).
-    pub solves: u64,
-    /// Reports whose hard QP was infeasible (Relaxed | Failed).
-    pub infeasible: u64,
-    /// Median solve time over attempted solves (µs; 0 when none).
-    pub solve_us_p50: f64,
-    /// 99th percentile solve time (µs; 0 when none).
-    pub solve_us_p99: f64,
-    /// Longest solve time (µs; 0 when none).
-    pub solve_us_max: f64,
-    /// Reports with [`QpOutcome::Disabled`].
-    pub disabled: u64,
-    /// Reports with [`QpOutcome::Skipped`].
-    pub skipped: u64,
-    /// Reports with [`QpOutcome::Solved`].
-    pub solved: u64,
-    /// Reports with [`QpOutcome::Relaxed`].
-    pub relaxed: u64,
-    /// Reports with [`QpOutcome::Failed`].
-    pub failed: u64,
-    /// (tick, agent) slots without a report.
-    pub missing: u64,
-}
-
-/// A decimated time series for the figures (every `stride`-th tick,
-/// `stride = max(1, scenario.ticks() / 3000)`). Agent/obstacle indices are
-/// 0-based. Non-finite values are stored as 0 and counted in
-/// [`RunMetrics::non_finite_values`]; missing reports give u = u_n = 0.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct PlotSeries {
-    /// Sampling stride in ticks.
-    pub stride: u64,
-    /// Tick of each sample.
-    pub tick: Vec<u64>,
-    /// t of each sample (s).
-    pub t: Vec<f64>,
-    /// Leader position p_0 per sample.
-    pub leader: Vec<Vec3>,
-    /// Formation offsets p_i^* (per agent).
-    pub offsets: Vec<Vec3>,
-    /// [agent][sample] position p_i.
-    pub p: Vec<Vec<Vec3>>,
-    /// [agent][sample] tracking error |p_i − (p_0 + p_i^*)| (m).
-    pub err: Vec<Vec<f64>>,
-    /// [agent][sample] applied input u_i (as in the CSV).
-    pub u: Vec<Vec<Vec3>>,
-    /// [agent][sample] nominal input u_n.
-    pub u_nominal: Vec<Vec<Vec3>>,
-    /// [agent][sample] true if any tick since the previous sample had a QP
-    /// solve attempt (the safety filter was active; Fig. 4's red areas).
-    pub qp_active: Vec<Vec<bool>>,
-    /// [agent][obstacle][sample] h (m²).
-    pub h: Vec<Vec<Vec<f64>>>,
-    /// [obstacle][sample] centre p_ob.
-    pub obstacles: Vec<Vec<Vec3>>,
-    /// Safety distance d_ob per obstacle.
-    pub obstacle_radius: Vec<f64>,
-}
-
-/// Everything the recorder measured over a run.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct RunMetrics {
-    /// Number of calls to [`Recorder::record`].
-    pub ticks_recorded: u64,
-    /// Data rows written to `trajectory.csv`.
-    pub rows_written: u64,
-    /// t of the last recorded tick (s).
-    pub t_last: f64,
-    /// Non-finite errors, h values or inputs met (stored as 0 in the series).
-    pub non_finite_values: u64,
-    /// Obstacle and inter-agent safety.
-    pub safety: SafetyMetrics,
-    /// Formation tracking.
-    pub tracking: TrackingMetrics,
-    /// Distributed observer (16): every |χ_i − p_0|∞ < 0.01 and |ς_i − v_0|∞ < 0.01.
-    pub observer: SettleMetric,
-    /// Disturbance observer (10): every |Θ̂_i − Θ_i(t)|∞ < 0.05.
-    pub disturbance_observer: SettleMetric,
-    /// Safety QP statistics.
-    pub qp: QpMetrics,
-    /// Time series for the figures.
-    pub series: PlotSeries,
-}
-
 #[derive(Debug, Clone, Copy, Default)]
 struct Settle {
     first: Option<f64>,
@@ -327,6 +199,75 @@ fn inf_norm(v: &V3) -> f64 {
     })
 }
 
+/// What one tick adds up over its followers (the settle metrics and the
+/// violating-tick count need every follower of the tick).
+struct TickTally {
+    /// max_i err over the finite errors.
+    max_err: f64,
+    /// Some follower's error is NaN.
+    err_nan: bool,
+    /// Every follower reported and its distributed observer is settled.
+    observer_ok: bool,
+    /// Every follower reported and its disturbance observer is settled.
+    dob_ok: bool,
+    /// Some h < 0.
+    any_violation: bool,
+}
+
+impl TickTally {
+    fn new() -> Self {
+        TickTally {
+            max_err: 0.0,
+            err_nan: false,
+            observer_ok: true,
+            dob_ok: true,
+            any_violation: false,
+        }
+    }
+}
+
+/// One data row of `trajectory.csv` (formats in the module docs).
+struct CsvRow<'a> {
+    tick: u64,
+    t: f64,
+    /// 1-based follower number.
+    agent: usize,
+    f: &'a FollowerState,
+    u: V3,
+    un: V3,
+    err: f64,
+    h_min: f64,
+    status: FollowerStatus,
+}
+
+impl CsvRow<'_> {
+    fn write(&self, csv: &mut impl Write) -> std::io::Result<()> {
+        let (p, v, u, un) = (&self.f.p, &self.f.v, &self.u, &self.un);
+        writeln!(
+            csv,
+            "{},{:.6},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
+            self.tick,
+            self.t,
+            self.agent,
+            p.x,
+            p.y,
+            p.z,
+            v.x,
+            v.y,
+            v.z,
+            u.x,
+            u.y,
+            u.z,
+            un.x,
+            un.y,
+            un.z,
+            self.err,
+            self.h_min,
+            self.status.as_str()
+        )
+    }
+}
+
 /// Writes `trajectory.csv` and accumulates [`RunMetrics`]; see the module docs.
 pub struct Recorder<W: Write> {
     csv: W,
@@ -340,6 +281,7 @@ pub struct Recorder<W: Write> {
     t_last: f64,
     non_finite: u64,
     // safety
+    /// h of the current follower against every obstacle (for the series).
     h_scratch: Vec<f64>,
     min_h_ao: Vec<f64>,
     min_h_time: Vec<f64>,
@@ -452,6 +394,55 @@ impl<W: Write> Recorder<W> {
         applied: Option<&[V3]>,
         status: Option<&[FollowerStatus]>,
     ) -> Result<(), RecordError> {
+        self.begin_tick(world, reports)?;
+        let t = world.t;
+        let write_rows = world.tick.is_multiple_of(self.decimation);
+        let sample = world.tick.is_multiple_of(self.series.stride);
+        if sample {
+            self.sample_world(world);
+        }
+        let mut tally = TickTally::new();
+        for (i, (f, report)) in world.followers.iter().zip(reports).enumerate() {
+            let err = self.tracking_error(i, f, world, &mut tally);
+            let h_min = self.barriers(i, f, world, &mut tally);
+            let (u, un) = self.report_inputs(i, report.as_ref(), world, plant, &mut tally);
+            let u = match applied.and_then(|a| a.get(i)) {
+                Some(a) if a.iter().all(|c| c.is_finite()) => *a,
+                _ => u,
+            };
+            if write_rows {
+                let row = CsvRow {
+                    tick: world.tick,
+                    t,
+                    agent: i + 1,
+                    f,
+                    u,
+                    un,
+                    err,
+                    h_min,
+                    status: status
+                        .and_then(|s| s.get(i))
+                        .copied()
+                        .unwrap_or(FollowerStatus::Ok),
+                };
+                row.write(&mut self.csv)?;
+                self.rows_written += 1;
+            }
+            if sample {
+                self.sample_follower(i, f, err, u, un);
+            }
+        }
+        self.end_tick(world, tally);
+        Ok(())
+    }
+
+    /// Check the shapes of `world` and `reports` and the tick order, then
+    /// count the tick.
+    fn begin_tick(
+        &mut self,
+        world: &World,
+        reports: &[Option<AgentReport>],
+    ) -> Result<(), RecordError> {
         let shape = |what, expected, got| {
             if expected == got {
                 Ok(())
@@ -476,150 +467,139 @@ impl<W: Write> Recorder<W> {
         }
         self.last_tick = Some(world.tick);
         self.ticks_recorded += 1;
+        self.t_last = world.t;
+        Ok(())
+    }
+
+    /// The tick's sample of what is not per follower: tick, t, leader, obstacles.
+    fn sample_world(&mut self, world: &World) {
+        self.series.tick.push(world.tick);
+        self.series.t.push(world.t);
+        self.series.leader.push(world.leader.p.into());
+        for (k, ob) in world.obstacles.iter().enumerate() {
+            self.series.obstacles[k].push(ob.p.into());
+        }
+    }
+
+    /// Follower i's tracking error against the TRUE leader; updates the
+    /// run's largest error and the tick's.
+    fn tracking_error(
+        &mut self,
+        i: usize,
+        f: &FollowerState,
+        world: &World,
+        tally: &mut TickTally,
+    ) -> f64 {
+        let err = (f.p - (world.leader.p + self.offsets[i])).norm();
+        if err.is_nan() {
+            tally.err_nan = true;
+        } else {
+            tally.max_err = tally.max_err.max(err);
+        }
+        if err > self.max_err {
+            self.max_err = err;
+            self.max_err_time = world.t;
+        }
+        err
+    }
+
+    /// Barriers h (32) of follower i against every obstacle (kept in
+    /// `h_scratch` for the series): updates the per-(agent, obstacle) minima,
+    /// the violations and the non-finite count. Returns the smallest h
+    /// (`inf` without obstacles).
+    fn barriers(
+        &mut self,
+        i: usize,
+        f: &FollowerState,
+        world: &World,
+        tally: &mut TickTally,
+    ) -> f64 {
         let t = world.t;
-        self.t_last = t;
-        let write_rows = world.tick.is_multiple_of(self.decimation);
-        let sample = world.tick.is_multiple_of(self.series.stride);
-        if sample {
-            self.series.tick.push(world.tick);
-            self.series.t.push(t);
-            self.series.leader.push(world.leader.p.into());
-            for (k, ob) in world.obstacles.iter().enumerate() {
-                self.series.obstacles[k].push(ob.p.into());
+        let mut h_min = f64::INFINITY;
+        for (k, ob) in world.obstacles.iter().enumerate() {
+            let h = barrier(&f.p, ob);
+            self.h_scratch[k] = h;
+            h_min = h_min.min(h);
+            let slot = i * self.n_obs + k;
+            if h < self.min_h_ao[slot] {
+                self.min_h_ao[slot] = h;
+                self.min_h_time[slot] = t;
+            }
+            if h < 0.0 {
+                self.violations += 1;
+                tally.any_violation = true;
+            }
+            if !h.is_finite() {
+                self.non_finite += 1;
             }
         }
+        h_min
+    }
 
-        let mut max_err = 0.0f64;
-        let mut err_nan = false;
-        let mut observer_ok = true;
-        let mut dob_ok = true;
-        let mut any_violation = false;
-        // h of the current follower against every obstacle (taken out of
-        // `self` so the loop can borrow `self` mutably).
-        let mut h_scratch = std::mem::take(&mut self.h_scratch);
+    /// Observers and QP from follower i's report. Returns (u, u_n) of the
+    /// report: u zeroed if non-finite, both zero without a report.
+    fn report_inputs(
+        &mut self,
+        i: usize,
+        report: Option<&AgentReport>,
+        world: &World,
+        plant: &Plant,
+        tally: &mut TickTally,
+    ) -> (V3, V3) {
+        let Some(r) = report else {
+            tally.observer_ok = false;
+            tally.dob_ok = false;
+            self.qp.missing += 1;
+            return (V3::zeros(), V3::zeros());
+        };
+        let ok_obs = inf_norm(&(r.chi - world.leader.p)) < OBSERVER_SETTLE
+            && inf_norm(&(r.zeta - world.leader.v)) < OBSERVER_SETTLE;
+        tally.observer_ok &= ok_obs;
+        let theta = plant.disturbance(i, world.t);
+        tally.dob_ok &= inf_norm(&(r.theta_hat - theta)) < DO_SETTLE;
+        self.count_qp(r);
+        if r.qp.attempted() {
+            self.qp_active_since_sample[i] = true;
+        }
+        let u = if r.u.iter().all(|c| c.is_finite()) {
+            r.u
+        } else {
+            self.non_finite += 1;
+            V3::zeros()
+        };
+        (u, r.u_nominal)
+    }
 
-        for (i, (f, report)) in world.followers.iter().zip(reports).enumerate() {
-            // Tracking error against the TRUE leader.
-            let err = (f.p - (world.leader.p + self.offsets[i])).norm();
-            if err.is_nan() {
-                err_nan = true;
+    /// Follower i's sample of the series (non-finite values stored as 0 and
+    /// counted).
+    fn sample_follower(&mut self, i: usize, f: &FollowerState, err: f64, u: V3, un: V3) {
+        let mut nf = 0u64;
+        let mut fin = |x: f64| {
+            if x.is_finite() {
+                x
             } else {
-                max_err = max_err.max(err);
+                nf += 1;
+                0.0
             }
-            if err > self.max_err {
-                self.max_err = err;
-                self.max_err_time = t;
-            }
-
-            // Barriers h (32) against every obstacle.
-            let mut h_min = f64::INFINITY;
-            let hs = &mut h_scratch[..];
-            for (k, ob) in world.obstacles.iter().enumerate() {
-                let h = barrier(&f.p, ob);
-                hs[k] = h;
-                h_min = h_min.min(h);
-                let slot = i * self.n_obs + k;
-                if h < self.min_h_ao[slot] {
-                    self.min_h_ao[slot] = h;
-                    self.min_h_time[slot] = t;
-                }
-                if h < 0.0 {
-                    self.violations += 1;
-                    any_violation = true;
-                }
-                if !h.is_finite() {
-                    self.non_finite += 1;
-                }
-            }
-
-            // Observers and QP, from the report.
-            let (u, un) = match report {
-                Some(r) => {
-                    let ok_obs = inf_norm(&(r.chi - world.leader.p)) < OBSERVER_SETTLE
-                        && inf_norm(&(r.zeta - world.leader.v)) < OBSERVER_SETTLE;
-                    observer_ok &= ok_obs;
-                    let theta = plant.disturbance(i, t);
-                    dob_ok &= inf_norm(&(r.theta_hat - theta)) < DO_SETTLE;
-                    self.count_qp(r);
-                    if r.qp.attempted() {
-                        self.qp_active_since_sample[i] = true;
-                    }
-                    let u = if r.u.iter().all(|c| c.is_finite()) {
-                        r.u
-                    } else {
-                        self.non_finite += 1;
-                        V3::zeros()
-                    };
-                    (u, r.u_nominal)
-                }
-                None => {
-                    observer_ok = false;
-                    dob_ok = false;
-                    self.qp.missing += 1;
-                    (V3::zeros(), V3::zeros())
-                }
-            };
-
-            let u = match applied.and_then(|a| a.get(i)) {
-                Some(a) if a.iter().all(|c| c.is_finite()) => *a,
-                _ => u,
-            };
-            let st = status
-                .and_then(|s| s.get(i))
-                .copied()
-                .unwrap_or(FollowerStatus::Ok);
-            if write_rows {
-                writeln!(
-                    self.csv,
-                    "{},{:.6},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
-                    world.tick,
-                    t,
-                    i + 1,
-                    f.p.x,
-                    f.p.y,
-                    f.p.z,
-                    f.v.x,
-                    f.v.y,
-                    f.v.z,
-                    u.x,
-                    u.y,
-                    u.z,
-                    un.x,
-                    un.y,
-                    un.z,
-                    err,
-                    h_min,
-                    st.as_str()
-                )?;
-                self.rows_written += 1;
-            }
-
-            if sample {
-                let mut nf = 0u64;
-                let mut fin = |x: f64| {
-                    if x.is_finite() {
-                        x
-                    } else {
-                        nf += 1;
-                        0.0
-                    }
-                };
-                let s = &mut self.series;
-                s.p[i].push([fin(f.p.x), fin(f.p.y), fin(f.p.z)]);
-                s.err[i].push(fin(err));
-                s.u[i].push(u.into());
-                s.u_nominal[i].push([fin(un.x), fin(un.y), fin(un.z)]);
-                for (k, &h) in hs.iter().enumerate() {
-                    // h non-finite was already counted above.
-                    s.h[i][k].push(if h.is_finite() { h } else { 0.0 });
-                }
-                s.qp_active[i].push(std::mem::take(&mut self.qp_active_since_sample[i]));
-                self.non_finite += nf;
-            }
+        };
+        let s = &mut self.series;
+        s.p[i].push([fin(f.p.x), fin(f.p.y), fin(f.p.z)]);
+        s.err[i].push(fin(err));
+        s.u[i].push(u.into());
+        s.u_nominal[i].push([fin(un.x), fin(un.y), fin(un.z)]);
+        for (k, &h) in self.h_scratch.iter().enumerate() {
+            // h non-finite was already counted in `barriers`.
+            s.h[i][k].push(if h.is_finite() { h } else { 0.0 });
         }
+        s.qp_active[i].push(std::mem::take(&mut self.qp_active_since_sample[i]));
+        self.non_finite += nf;
+    }
 
-        self.h_scratch = h_scratch;
-        if any_violation {
+    /// What needs every follower of the tick: violating ticks, the closest
+    /// pair, the NaN error count and the settle metrics.
+    fn end_tick(&mut self, world: &World, tally: TickTally) {
+        let t = world.t;
+        if tally.any_violation {
             self.violating_ticks += 1;
         }
         for i in 0..self.n {
@@ -632,17 +612,16 @@ impl<W: Write> Recorder<W> {
                 }
             }
         }
-        if err_nan {
+        if tally.err_nan {
             self.non_finite += 1;
         }
         // A NaN error never counts as settled; the stored value stays finite
         // (JSON-safe) and the NaN is counted in `non_finite_values`.
-        self.final_err = max_err;
+        self.final_err = tally.max_err;
         self.tracking
-            .update(!err_nan && max_err < TRACKING_SETTLE_M, t);
-        self.observer.update(observer_ok, t);
-        self.dob.update(dob_ok, t);
-        Ok(())
+            .update(!tally.err_nan && tally.max_err < TRACKING_SETTLE_M, t);
+        self.observer.update(tally.observer_ok, t);
+        self.dob.update(tally.dob_ok, t);
     }
 
     fn count_qp(&mut self, r: &AgentReport) {
