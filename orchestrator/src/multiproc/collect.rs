@@ -1,0 +1,127 @@
+//! What the supervisor gathers from its children's report lines.
+
+use ipc_types::{
+    AgentConnections, AgentEvent, InboxCounts, LinkAge, LinkStaleness, Percentiles, PlantDone,
+    PlantEvent, PlantStatus, RunNote, ServiceWiring,
+};
+use plant::faultlog::FaultReport;
+use plant::record::RunMetrics;
+
+/// Called with (ticks done, total ticks) as the plant progresses.
+pub(super) type Progress = Option<Box<dyn FnMut(u64, u64) + Send>>;
+
+pub(super) struct Collected {
+    pub done: Option<PlantDone<RunMetrics, FaultReport>>,
+    /// The plant has started tick 0: agent deaths are faults from now on.
+    pub ready: bool,
+    pub respawn: Vec<(usize, u64)>,
+    pub notes: Vec<RunNote>,
+    pub plant_status: Option<PlantStatus>,
+    /// Per agent: (tick reported, link ages).
+    pub link_ages: Vec<Option<(u64, Vec<LinkAge>)>>,
+    pub inbox: Vec<InboxCounts>,
+    pub tick: u64,
+    pub wiring: Vec<ServiceWiring>,
+    pub setup_ms: f64,
+    pub connections: Vec<Option<AgentConnections>>,
+    pub links: Vec<Vec<LinkStaleness>>,
+    pub step_us: Vec<Percentiles>,
+    pub world_delay_us: Vec<Percentiles>,
+    pub errors: Vec<String>,
+}
+
+impl Collected {
+    /// Nothing reported yet by a run of `n` followers.
+    pub fn new(n: usize) -> Self {
+        Collected {
+            done: None,
+            ready: false,
+            respawn: Vec::new(),
+            notes: Vec::new(),
+            plant_status: None,
+            link_ages: vec![None; n],
+            inbox: vec![InboxCounts::default(); n],
+            tick: 0,
+            wiring: Vec::new(),
+            setup_ms: 0.0,
+            connections: vec![None; n],
+            links: vec![Vec::new(); n],
+            step_us: vec![Percentiles::default(); n],
+            world_delay_us: vec![Percentiles::default(); n],
+            errors: Vec::new(),
+        }
+    }
+
+    /// One line of a child's stdout: from the plant (`agent = None`) or
+    /// from a process of follower `agent`.
+    pub fn handle_line(
+        &mut self,
+        agent: Option<usize>,
+        line: &str,
+        progress: &mut Progress,
+        n: usize,
+    ) {
+        match agent {
+            None => self.plant_line(line, progress),
+            Some(i) => self.agent_line(i, line, n),
+        }
+    }
+
+    fn plant_line(&mut self, line: &str, progress: &mut Progress) {
+        match ipc_types::from_line::<PlantEvent<RunMetrics, FaultReport>>(line) {
+            Ok(PlantEvent::Ready { wiring, setup_ms }) => {
+                self.wiring = wiring;
+                self.setup_ms = setup_ms;
+                self.ready = true;
+            }
+            Ok(PlantEvent::Progress { tick, total }) => {
+                self.tick = self.tick.max(tick);
+                if let Some(p) = progress.as_mut() {
+                    p(tick, total);
+                }
+            }
+            Ok(PlantEvent::AgentDead(_)) => {}
+            Ok(PlantEvent::Respawn { agent, tick }) => self.respawn.push((agent, tick)),
+            Ok(PlantEvent::Status(st)) => {
+                self.tick = self.tick.max(st.tick);
+                self.plant_status = Some(st);
+            }
+            Ok(PlantEvent::Done(d)) => self.done = Some(*d),
+            Ok(PlantEvent::Error { message }) => self.errors.push(format!("plant: {message}")),
+            Err(e) => self
+                .errors
+                .push(format!("plant: unreadable report ({e}): {}", line.trim())),
+        }
+    }
+
+    fn agent_line(&mut self, i: usize, line: &str, n: usize) {
+        match ipc_types::from_line::<AgentEvent>(line) {
+            Ok(AgentEvent::Connected(c)) if i < n => self.connections[i] = Some(c),
+            Ok(AgentEvent::Done {
+                agent,
+                links,
+                step_us,
+                world_delay_us,
+                inbox,
+                ..
+            }) if agent < n => {
+                self.links[agent] = links;
+                self.step_us[agent] = step_us;
+                self.world_delay_us[agent] = world_delay_us;
+                self.inbox[agent] = inbox;
+            }
+            Ok(AgentEvent::Note { note, .. }) => self.notes.push(note),
+            Ok(AgentEvent::Status { agent, tick, links }) if agent < n => {
+                self.link_ages[agent] = Some((tick, links));
+            }
+            Ok(AgentEvent::Error { agent, message }) => {
+                self.errors.push(format!("agent-{agent}: {message}"))
+            }
+            Ok(_) => {}
+            Err(e) => self.errors.push(format!(
+                "agent-{i}: unreadable report ({e}): {}",
+                line.trim()
+            )),
+        }
+    }
+}

@@ -1,0 +1,504 @@
+//! The supervisor of a multi-process run (step 4 of [`super::run`]): it
+//! starts the plant and the agents, handles their reports, live requests and
+//! exits, starts the agents the plant asks to restart, and shuts the run
+//! down in order (the plant's stop request, then SIGTERM, then SIGKILL).
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use crossbeam_channel::{Receiver, Sender};
+use ipc_types::{
+    AgentExit, LaunchConfig, LinkStaleness, PlantDone, Role, RunIds, RunNote, PROTOCOL_VERSION,
+};
+use plant::faultlog::FaultReport;
+use plant::record::RunMetrics;
+use scenario::Scenario;
+
+use super::children::{ChildProc, Exit, Line};
+use super::collect::Collected;
+use super::control::live_request;
+use super::{MultiOptions, MultiOutcome, Placement, ProcessUsage, StopReason};
+use crate::live::{self, ControlServer};
+
+/// Run the plant and one agent per follower until every child is reaped.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn supervise(
+    scenario: &Scenario,
+    opts: &mut MultiOptions,
+    run_ids: &RunIds,
+    plant_exe: &Path,
+    agent_exe: &Path,
+    log_dir: &Path,
+    interrupted: &AtomicBool,
+    n: usize,
+) -> Result<MultiOutcome> {
+    let started = Instant::now();
+    let (tx, rx) = crossbeam_channel::unbounded::<Line>();
+    let mut launcher = Launcher::new(scenario, opts, run_ids, agent_exe, log_dir, tx);
+    let procs = launcher.spawn_all(plant_exe, n)?;
+    let agent_pids: Vec<u32> = procs[1..].iter().map(|p| p.pid).collect();
+    let control = match ControlServer::start(&opts.out_dir) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            eprintln!("warning: no live control for this run: {e:#}");
+            None
+        }
+    };
+    let mut sup = Supervisor {
+        procs,
+        slot_agent: std::iter::once(None).chain((0..n).map(Some)).collect(),
+        rx,
+        launcher,
+        control,
+        scenario,
+        opts,
+        interrupted,
+        n,
+        col: Collected::new(n),
+        shutdown: Shutdown::default(),
+        agent_exits: Vec::new(),
+        restarts: Vec::new(),
+        started,
+    };
+    sup.run();
+    Ok(sup.finish(run_ids, agent_pids))
+}
+
+/// How the children are started: the plant's launch configuration and what
+/// an agent's differs by.
+struct Launcher<'a> {
+    base: LaunchConfig,
+    placement: Placement,
+    n_cpus: usize,
+    /// The plant's pid, for the agents (0 until the plant runs).
+    plant_pid: u32,
+    agent_exe: &'a Path,
+    log_dir: &'a Path,
+    tx: Sender<Line>,
+}
+
+impl<'a> Launcher<'a> {
+    fn new(
+        scenario: &Scenario,
+        opts: &MultiOptions,
+        run_ids: &RunIds,
+        agent_exe: &'a Path,
+        log_dir: &'a Path,
+        tx: Sender<Line>,
+    ) -> Self {
+        let n_cpus = std::thread::available_parallelism()
+            .map(|x| x.get())
+            .unwrap_or(1);
+        let placement = opts
+            .placement
+            .unwrap_or_else(|| Placement::default_for(scenario));
+        let out_dir = std::fs::canonicalize(&opts.out_dir).unwrap_or_else(|_| opts.out_dir.clone());
+        let base = LaunchConfig {
+            protocol: PROTOCOL_VERSION,
+            role: Role::Plant,
+            scenario: scenario.clone(),
+            mode: opts.mode,
+            run: run_ids.clone(),
+            out_dir,
+            orchestrator_pid: std::process::id(),
+            plant_pid: 0,
+            cpu: placement.cpu(0, n_cpus),
+            rt_priority: opts.rt_priority,
+            restart: false,
+        };
+        Launcher {
+            base,
+            placement,
+            n_cpus,
+            plant_pid: 0,
+            agent_exe,
+            log_dir,
+            tx,
+        }
+    }
+
+    /// The plant (slot 0), then agent i in slot 1 + i.
+    fn spawn_all(&mut self, plant_exe: &Path, n: usize) -> Result<Vec<ChildProc>> {
+        let mut procs: Vec<ChildProc> = Vec::with_capacity(n + 1);
+        procs.push(ChildProc::spawn(
+            "plant",
+            plant_exe,
+            &self.base,
+            self.log_dir,
+            0,
+            self.tx.clone(),
+        )?);
+        self.plant_pid = procs[0].pid;
+        for i in 0..n {
+            let name = ipc_types::agent_node_name(i);
+            // On error, `procs` drop kills and reaps what was started.
+            procs.push(self.agent(&name, i, false, i + 1)?);
+        }
+        Ok(procs)
+    }
+
+    /// A process `name` for follower `i` in `slot` of the supervisor's list.
+    fn agent(&self, name: &str, i: usize, restart: bool, slot: usize) -> Result<ChildProc> {
+        let cfg = LaunchConfig {
+            role: Role::Agent(i as u32),
+            plant_pid: self.plant_pid,
+            cpu: self.placement.cpu(i + 1, self.n_cpus),
+            restart,
+            ..self.base.clone()
+        };
+        ChildProc::spawn(
+            name,
+            self.agent_exe,
+            &cfg,
+            self.log_dir,
+            slot,
+            self.tx.clone(),
+        )
+    }
+}
+
+/// Why and since when the run stops, and how far the escalation went.
+#[derive(Default)]
+struct Shutdown {
+    /// Why the run stops (`None`: it goes on).
+    stop: Option<StopReason>,
+    /// When the plant was asked to stop.
+    stop_sent: Option<Instant>,
+    /// When the plant process was reaped.
+    plant_exited_at: Option<Instant>,
+    termed: bool,
+    killed: bool,
+}
+
+impl Shutdown {
+    /// Escalation: the plant has ~5 s to finish its files after a stop
+    /// request; agents ~3 s after the plant is gone.
+    fn escalate(&mut self, procs: &[ChildProc]) {
+        let since_stop = self.stop_sent.map(|t| t.elapsed());
+        let since_plant = self.plant_exited_at.map(|t| t.elapsed());
+        let term_due = since_stop.is_some_and(|d| d > Duration::from_secs(5))
+            || since_plant.is_some_and(|d| d > Duration::from_secs(3));
+        if term_due && !self.termed {
+            self.termed = true;
+            for p in procs {
+                p.signal(libc::SIGCONT);
+                p.signal(libc::SIGTERM);
+            }
+        }
+        let kill_due = since_stop.is_some_and(|d| d > Duration::from_secs(8))
+            || since_plant.is_some_and(|d| d > Duration::from_secs(5));
+        if kill_due && !self.killed {
+            self.killed = true;
+            for p in procs {
+                p.signal(libc::SIGKILL);
+            }
+        }
+    }
+}
+
+struct Supervisor<'a> {
+    /// Slot 0: the plant; then the agents, restarts appended.
+    procs: Vec<ChildProc>,
+    /// Which follower each slot of `procs` runs (None: the plant).
+    slot_agent: Vec<Option<usize>>,
+    rx: Receiver<Line>,
+    launcher: Launcher<'a>,
+    control: Option<ControlServer>,
+    scenario: &'a Scenario,
+    opts: &'a mut MultiOptions,
+    interrupted: &'a AtomicBool,
+    n: usize,
+    col: Collected,
+    shutdown: Shutdown,
+    agent_exits: Vec<AgentExit>,
+    /// (follower 0-based, pid, plant tick).
+    restarts: Vec<(usize, u32, u64)>,
+    started: Instant,
+}
+
+impl Supervisor<'_> {
+    /// Until every child is reaped (and no restart is pending).
+    fn run(&mut self) {
+        loop {
+            self.receive_lines();
+            self.respawn_agents();
+            self.serve_live_requests();
+            self.reap_children();
+            let all_reaped = self.procs.iter().all(|p| p.reaped.is_some());
+            if all_reaped && self.col.respawn.is_empty() {
+                break;
+            }
+            self.check_stop_requests();
+            self.shutdown.escalate(&self.procs);
+        }
+    }
+
+    /// Wait up to 20 ms for a report line, then take every waiting one.
+    fn receive_lines(&mut self) {
+        if let Ok(Line::Text(slot, line)) = self.rx.recv_timeout(Duration::from_millis(20)) {
+            self.handle_line(slot, &line);
+        }
+        self.drain_lines();
+    }
+
+    /// Every report line waiting.
+    fn drain_lines(&mut self) {
+        while let Ok(l) = self.rx.try_recv() {
+            if let Line::Text(slot, line) = l {
+                self.handle_line(slot, &line);
+            }
+        }
+    }
+
+    fn handle_line(&mut self, slot: usize, line: &str) {
+        self.col
+            .handle_line(self.slot_agent[slot], line, &mut self.opts.progress, self.n);
+    }
+
+    /// Restarts the plant asked for: a fresh agent process each.
+    fn respawn_agents(&mut self) {
+        for (i, tick) in std::mem::take(&mut self.col.respawn) {
+            if self.shutdown.stop.is_some() || i >= self.n {
+                continue;
+            }
+            let slot = self.procs.len();
+            let name = format!(
+                "{}-r{}",
+                ipc_types::agent_node_name(i),
+                self.restarts.len() + 1
+            );
+            match self.launcher.agent(&name, i, true, slot) {
+                Ok(p) => {
+                    self.restarts.push((i, p.pid, tick));
+                    self.procs.push(p);
+                    self.slot_agent.push(Some(i));
+                }
+                Err(e) => self
+                    .col
+                    .errors
+                    .push(format!("restart of follower {}: {e:#}", i + 1)),
+            }
+        }
+    }
+
+    /// Live commands from other terminals.
+    fn serve_live_requests(&mut self) {
+        let Some(c) = &self.control else {
+            return;
+        };
+        while let Some(p) = c.try_recv() {
+            let reply = match p.request {
+                Ok(req) => live_request(
+                    req,
+                    self.scenario,
+                    self.opts.mode,
+                    &mut self.procs,
+                    &self.slot_agent,
+                    &self.col,
+                ),
+                Err(e) => live::error_reply(&format!("bad request: {e}")),
+            };
+            let _ = p.reply.send(reply);
+        }
+    }
+
+    /// Reap and classify exits.
+    fn reap_children(&mut self) {
+        for slot in 0..self.procs.len() {
+            let was = self.procs[slot].reaped.is_some();
+            if self.procs[slot].try_reap() && !was {
+                // Read everything the child wrote before judging its exit.
+                self.procs[slot].join_reader();
+                self.drain_lines();
+                self.judge_exit(slot);
+            }
+        }
+    }
+
+    /// The child in `slot` was just reaped: record an agent's death, note
+    /// when the plant ended, and stop the run on an exit nobody expected.
+    fn judge_exit(&mut self, slot: usize) {
+        let r = self.procs[slot].reaped.map(|r| r.exit);
+        let p = &self.procs[slot];
+        // After tick 0 an agent's death is a fault (the plant copes);
+        // before it, the run cannot start.
+        if let (Some(i), true) = (self.slot_agent[slot], self.col.ready) {
+            // Agents exit 0 only when the plant told them to stop.
+            if r != Some(Exit::Code(0)) {
+                self.agent_exits.push(AgentExit {
+                    agent: i,
+                    pid: p.pid,
+                    exit: r.map(|e| e.to_string()).unwrap_or_default(),
+                    near_tick: self.col.tick,
+                });
+            }
+        }
+        let ok = self.exit_expected(slot, r);
+        if slot == 0 {
+            self.shutdown.plant_exited_at = Some(Instant::now());
+        }
+        if !ok && self.shutdown.stop.is_none() {
+            self.shutdown.stop = Some(StopReason::ChildFailed(failure(p, r)));
+        }
+    }
+
+    /// Whether the exit `r` of the child in `slot` belongs to a normal run.
+    fn exit_expected(&self, slot: usize, r: Option<Exit>) -> bool {
+        match (slot, r) {
+            (0, Some(Exit::Code(0))) => self.col.done.is_some() || self.shutdown.stop.is_some(),
+            (0, _) => false,
+            _ if self.col.ready => true,
+            (_, Some(Exit::Code(0))) => true,
+            // An agent that exits because the plant is gone is a
+            // consequence, not a cause.
+            (_, Some(Exit::Code(3))) => self.procs[0].reaped.is_some(),
+            _ => false,
+        }
+    }
+
+    /// Stop requests: SIGINT/SIGTERM or the caller's flag stop the run; a
+    /// stopping run asks the plant to stop, once.
+    fn check_stop_requests(&mut self) {
+        let ext = self
+            .opts
+            .stop
+            .as_ref()
+            .is_some_and(|f| f.load(Ordering::Relaxed));
+        let sd = &mut self.shutdown;
+        if sd.stop.is_none() && (self.interrupted.load(Ordering::Relaxed) || ext) {
+            sd.stop = Some(StopReason::Interrupted);
+        }
+        if sd.stop.is_some() && sd.stop_sent.is_none() {
+            self.procs[0].request_stop();
+            sd.stop_sent = Some(Instant::now());
+        }
+    }
+
+    /// Every child is reaped: read the rest of their reports and put the
+    /// outcome together.
+    fn finish(mut self, run_ids: &RunIds, agent_pids: Vec<u32>) -> MultiOutcome {
+        drop(self.control.take());
+        for p in &mut self.procs {
+            p.join_reader();
+        }
+        self.drain_lines();
+        let wall_s = self.started.elapsed().as_secs_f64();
+        let processes = process_usage(&self.procs, wall_s);
+        let col = self.col;
+        let mut done = col.done;
+        let stop = self
+            .shutdown
+            .stop
+            .unwrap_or_else(|| stop_from_plant(done.as_ref(), &col.errors));
+        let mut link_staleness: Vec<LinkStaleness> = col.links.into_iter().flatten().collect();
+        link_staleness.sort_by_key(|l| (l.to, l.from));
+        let events = run_events(col.notes, done.as_mut());
+        let d = done.as_ref();
+        MultiOutcome {
+            metrics: d.map(|d| d.metrics.clone()),
+            plant_pid: self.launcher.plant_pid,
+            agent_pids,
+            ticks_done: d.map(|d| d.ticks_done).unwrap_or(0),
+            stop,
+            latency_us: d.map(|d| d.latency_us).unwrap_or_default(),
+            missed_ticks: d.map(|d| d.missed_ticks).unwrap_or(0),
+            missed_per_agent: d.map(|d| d.missed_per_agent.clone()).unwrap_or_default(),
+            overruns: d.map(|d| d.overruns).unwrap_or(0),
+            max_lateness_us: d.map(|d| d.max_lateness_us).unwrap_or(0.0),
+            placement: self.launcher.placement,
+            link_staleness,
+            connections: col.connections.into_iter().flatten().collect(),
+            wiring: col.wiring,
+            dead_agents: d.map(|d| d.dead_agents.clone()).unwrap_or_default(),
+            agent_step_us: col.step_us,
+            agent_world_delay_us: col.world_delay_us,
+            processes,
+            setup_ms: col.setup_ms,
+            loop_wall_s: d.map(|d| d.loop_wall_s).unwrap_or(0.0),
+            wall_s,
+            run: run_ids.clone(),
+            swept_stale_runs: Vec::new(),
+            leftovers: Vec::new(),
+            faults: d.map(|d| d.faults.clone()).unwrap_or_default(),
+            events,
+            rejected_commands: d.map(|d| d.rejected_commands).unwrap_or(0),
+            out_of_order_commands: d.map(|d| d.out_of_order_commands).unwrap_or(0),
+            agent_exits: self.agent_exits,
+            restarts: self.restarts,
+            inbox: col.inbox,
+        }
+    }
+}
+
+/// Why a child's exit stopped the run: who, how, and its last log lines.
+fn failure(p: &ChildProc, r: Option<Exit>) -> String {
+    let tail = p.log_tail(6);
+    format!(
+        "{} (pid {}) {}{}",
+        p.name,
+        p.pid,
+        r.map(|e| e.to_string()).unwrap_or_default(),
+        if tail.is_empty() {
+            String::new()
+        } else {
+            format!("; last log lines:\n{tail}")
+        }
+    )
+}
+
+/// Why the run ended when the supervisor did not stop it: the plant's final
+/// report, or its absence.
+fn stop_from_plant(
+    done: Option<&PlantDone<RunMetrics, FaultReport>>,
+    errors: &[String],
+) -> StopReason {
+    match done {
+        Some(d) if d.completed => StopReason::Completed,
+        Some(d) => StopReason::ChildFailed(format!("the plant stopped early: {}", d.stop_cause)),
+        None => StopReason::ChildFailed(format!(
+            "the plant exited without reporting{}",
+            errors.first().map(|e| format!(": {e}")).unwrap_or_default()
+        )),
+    }
+}
+
+/// The run's log in the reference's order: by tick, the plant's lines
+/// first, then each follower's.
+fn run_events(
+    mut notes: Vec<RunNote>,
+    done: Option<&mut PlantDone<RunMetrics, FaultReport>>,
+) -> Vec<String> {
+    if let Some(d) = done {
+        notes.append(&mut d.notes);
+    }
+    notes.sort_by_key(|x| (x.tick, x.order));
+    notes.into_iter().map(|x| x.text).collect()
+}
+
+/// CPU use of every child over the run's `wall_s`.
+fn process_usage(procs: &[ChildProc], wall_s: f64) -> Vec<ProcessUsage> {
+    procs
+        .iter()
+        .map(|p| {
+            let r = p.reaped;
+            let (u, s) = r.map(|r| (r.user_s, r.sys_s)).unwrap_or((0.0, 0.0));
+            ProcessUsage {
+                name: p.name.clone(),
+                pid: p.pid,
+                user_s: u,
+                sys_s: s,
+                cpu_percent: if wall_s > 0.0 {
+                    100.0 * (u + s) / wall_s
+                } else {
+                    0.0
+                },
+                max_rss_kb: r.map(|r| r.max_rss_kb).unwrap_or(0),
+                exit: r
+                    .map(|r| r.exit.to_string())
+                    .unwrap_or_else(|| "unknown".into()),
+            }
+        })
+        .collect()
+}
