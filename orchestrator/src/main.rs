@@ -17,12 +17,13 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use orchestrator::live::{self, Request};
 use orchestrator::report::{self, Ending, Percentiles, RunInfo};
 use orchestrator::{figures, inprocess, multiproc, rundir};
+use plant::record::RunMetrics;
 use scenario::{Mode, Scenario};
 
 #[derive(Parser)]
@@ -41,91 +42,10 @@ enum ModeArg {
 #[derive(Subcommand)]
 enum Command {
     /// Run a scenario and write its run directory.
-    Up {
-        /// The scenario file (TOML).
-        scenario: PathBuf,
-        /// Run plant and agents in this one process (the reference).
-        #[arg(long)]
-        in_process: bool,
-        /// Override the scenario's mode (multi-process only).
-        #[arg(long, value_enum)]
-        mode: Option<ModeArg>,
-        /// Override the scenario's duration (seconds of simulated time).
-        #[arg(long)]
-        duration: Option<f64>,
-        /// Run directory (default runs/<scenario>-<UTC timestamp>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Override one value of the scenario file before validation, e.g.
-        /// `--set safety.enabled=false` or `--set followers[1].mass=1.2`
-        /// (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<scenario::Override>,
-        /// Skip the PNG figures.
-        #[arg(long)]
-        no_figures: bool,
-        /// CPU placement (multi-process): free (the kernel's), spread (plant
-        /// on CPU 0, agents alternate), one (all on CPU 0). Default: free in
-        /// lockstep; in realtime one while the swarm's worst-case compute
-        /// fits a quarter of a tick (up to 8 agents at 1 kHz), else free.
-        #[arg(long)]
-        pin: Option<String>,
-        /// No progress bar and no summary on the terminal.
-        #[arg(long, short)]
-        quiet: bool,
-    },
+    Up(UpArgs),
     /// Measure the per-tick communication cost: iceoryx2 against Unix domain
     /// sockets and in-process threads, side by side, for several swarm sizes.
-    Bench {
-        /// Swarm sizes, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
-        agents: Vec<usize>,
-        /// Ticks per measurement.
-        #[arg(long, default_value_t = 20_000)]
-        ticks: u64,
-        /// Output directory (default runs/bench-<UTC timestamp>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Modes, comma separated (lockstep, realtime).
-        #[arg(long, value_delimiter = ',', default_value = "lockstep,realtime")]
-        modes: Vec<String>,
-        /// Transports, comma separated (iceoryx2, iceoryx2-event, uds, in-process).
-        #[arg(
-            long,
-            value_delimiter = ',',
-            default_value = "iceoryx2,iceoryx2-event,uds,in-process"
-        )]
-        transports: Vec<String>,
-        /// Measurements per point; the one with the median round-trip p50 is
-        /// reported (default 1; with --scenario: pairs of runs, default 3).
-        #[arg(long)]
-        repeat: Option<usize>,
-        /// Ticks of a realtime measurement (at most --ticks).
-        #[arg(long, default_value_t = 5000)]
-        realtime_ticks: u64,
-        /// CPU placement: none, spread (plant on CPU 0, agents alternate), blocks (as
-        /// spread, ring neighbours on the same CPU), one (all on CPU 0).
-        #[arg(long, default_value = "blocks")]
-        pin: String,
-        /// No progress lines.
-        #[arg(long, short)]
-        quiet: bool,
-        /// Instead of the transport sweep: run this scenario `--in-process`
-        /// and in lockstep, alternated --repeat times (default 3), and report
-        /// wall times, the ratio of their medians and whether the
-        /// trajectories are identical (whole.json, whole.md).
-        #[arg(long, conflicts_with_all = ["agents", "ticks", "modes", "transports", "realtime_ticks", "pin"])]
-        scenario: Option<PathBuf>,
-        /// With --scenario: override the scenario's duration (seconds).
-        #[arg(long, requires = "scenario")]
-        duration: Option<f64>,
-        /// With --scenario: override one value of the scenario file (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE", requires = "scenario")]
-        set: Vec<scenario::Override>,
-        /// With --scenario: keep every run's directory under OUT/runs.
-        #[arg(long, requires = "scenario")]
-        keep_runs: bool,
-    },
+    Bench(BenchArgs),
     /// One process of a benchmark (started by `bench`, configured on stdin).
     #[command(hide = true)]
     BenchNode,
@@ -188,6 +108,96 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<scenario::Override>,
     },
+}
+
+// The arguments of `up` (no doc comment here: the subcommand's help is
+// the variant's).
+#[derive(Args)]
+struct UpArgs {
+    /// The scenario file (TOML).
+    scenario: PathBuf,
+    /// Run plant and agents in this one process (the reference).
+    #[arg(long)]
+    in_process: bool,
+    /// Override the scenario's mode (multi-process only).
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
+    /// Override the scenario's duration (seconds of simulated time).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Run directory (default runs/<scenario>-<UTC timestamp>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override one value of the scenario file before validation, e.g.
+    /// `--set safety.enabled=false` or `--set followers[1].mass=1.2`
+    /// (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<scenario::Override>,
+    /// Skip the PNG figures.
+    #[arg(long)]
+    no_figures: bool,
+    /// CPU placement (multi-process): free (the kernel's), spread (plant
+    /// on CPU 0, agents alternate), one (all on CPU 0). Default: free in
+    /// lockstep; in realtime one while the swarm's worst-case compute
+    /// fits a quarter of a tick (up to 8 agents at 1 kHz), else free.
+    #[arg(long)]
+    pin: Option<String>,
+    /// No progress bar and no summary on the terminal.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+// The arguments of `bench`.
+#[derive(Args)]
+struct BenchArgs {
+    /// Swarm sizes, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
+    agents: Vec<usize>,
+    /// Ticks per measurement.
+    #[arg(long, default_value_t = 20_000)]
+    ticks: u64,
+    /// Output directory (default runs/bench-<UTC timestamp>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Modes, comma separated (lockstep, realtime).
+    #[arg(long, value_delimiter = ',', default_value = "lockstep,realtime")]
+    modes: Vec<String>,
+    /// Transports, comma separated (iceoryx2, iceoryx2-event, uds, in-process).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "iceoryx2,iceoryx2-event,uds,in-process"
+    )]
+    transports: Vec<String>,
+    /// Measurements per point; the one with the median round-trip p50 is
+    /// reported (default 1; with --scenario: pairs of runs, default 3).
+    #[arg(long)]
+    repeat: Option<usize>,
+    /// Ticks of a realtime measurement (at most --ticks).
+    #[arg(long, default_value_t = 5000)]
+    realtime_ticks: u64,
+    /// CPU placement: none, spread (plant on CPU 0, agents alternate), blocks (as
+    /// spread, ring neighbours on the same CPU), one (all on CPU 0).
+    #[arg(long, default_value = "blocks")]
+    pin: String,
+    /// No progress lines.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Instead of the transport sweep: run this scenario `--in-process`
+    /// and in lockstep, alternated --repeat times (default 3), and report
+    /// wall times, the ratio of their medians and whether the
+    /// trajectories are identical (whole.json, whole.md).
+    #[arg(long, conflicts_with_all = ["agents", "ticks", "modes", "transports", "realtime_ticks", "pin"])]
+    scenario: Option<PathBuf>,
+    /// With --scenario: override the scenario's duration (seconds).
+    #[arg(long, requires = "scenario")]
+    duration: Option<f64>,
+    /// With --scenario: override one value of the scenario file (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "scenario")]
+    set: Vec<scenario::Override>,
+    /// With --scenario: keep every run's directory under OUT/runs.
+    #[arg(long, requires = "scenario")]
+    keep_runs: bool,
 }
 
 /// glibc registers a restartable-sequences (rseq) area for every thread,
@@ -326,124 +336,116 @@ fn run(cli: Cli) -> Result<ExitCode> {
             live_command(&run, Request::Partition { from, to, for_ }, false)
         }
         Command::Status { run, json } => live_command(&run, Request::Status, json),
-        Command::Bench {
-            agents,
-            ticks,
-            out,
-            modes,
-            transports,
-            repeat,
-            realtime_ticks,
-            pin,
-            quiet,
-            scenario: whole_scenario,
-            duration,
-            set,
-            keep_runs,
-        } => {
-            if let Some(path) = whole_scenario {
-                return bench_whole(&path, duration, &set, repeat, out, keep_runs, quiet);
-            }
-            use orchestrator::bench::{BenchExtras, BenchMode, Pin, Transport};
-            let mut extras = BenchExtras::from_env()?;
-            extras.modes = modes
-                .iter()
-                .map(|m| {
-                    BenchMode::parse(m)
-                        .with_context(|| format!("--modes: {m:?} is not lockstep or realtime"))
-                })
-                .collect::<Result<_>>()?;
-            extras.transports = transports
-                .iter()
-                .map(|t| {
-                    Transport::parse(t).with_context(|| {
-                        format!("--transports: {t:?} is not iceoryx2, iceoryx2-event, uds or in-process")
-                    })
-                })
-                .collect::<Result<_>>()?;
-            extras.repeat = repeat.unwrap_or(1).clamp(1, 99);
-            extras.realtime_ticks = realtime_ticks.max(10);
-            extras.pin = Pin::parse(&pin)
-                .with_context(|| format!("--pin: {pin:?} is not {}", Pin::NAMES))?;
-            anyhow::ensure!(
-                !agents.is_empty() && agents.iter().all(|&n| (1..=64).contains(&n)),
-                "--agents: swarm sizes must be 1..=64"
-            );
-            let out_dir = out.unwrap_or_else(|| rundir::default_dir("bench"));
-            let table = orchestrator::bench::run_with(
-                &orchestrator::bench::BenchOptions {
-                    agents,
-                    ticks,
-                    out_dir: out_dir.clone(),
-                    quiet,
-                },
-                &extras,
-            )?;
-            print!("{table}");
-            println!("wrote {}", out_dir.display());
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Bench(args) => bench(args),
         Command::BenchNode => {
             orchestrator::bench::node_main()?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Check { scenario, set } => {
-            let s = scenario::load_with(&scenario, &set)?;
-            println!(
-                "{}: ok: {} followers, {} obstacles, {} ticks of {} s, leader edges {:?}",
-                scenario.display(),
-                s.n_followers(),
-                s.obstacles.len(),
-                s.ticks(),
-                s.dt,
-                s.graph
-                    .leader_edges
-                    .iter()
-                    .map(|i| i + 1)
-                    .collect::<Vec<_>>()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Up {
-            scenario: path,
-            in_process,
-            mode,
-            duration,
-            out,
-            set,
-            no_figures,
-            pin,
-            quiet,
-        } => {
-            let placement = match pin {
-                Some(p) => Some(multiproc::Placement::parse(&p).with_context(|| {
-                    format!("--pin: {p:?} is not {}", multiproc::Placement::NAMES)
-                })?),
-                None => None,
-            };
-            anyhow::ensure!(
-                placement.is_none() || !in_process,
-                "--pin applies to multi-process runs, not --in-process"
-            );
-            let mut s = scenario::load_with(&path, &set)?;
-            if let Some(d) = duration {
-                anyhow::ensure!(
-                    d.is_finite() && d > 0.0,
-                    "--duration must be a positive number of seconds, got {d}"
-                );
-                s.duration = d;
-            }
-            if let Some(m) = mode {
-                s.mode = match m {
-                    ModeArg::Lockstep => Mode::Lockstep,
-                    ModeArg::Realtime => Mode::Realtime,
-                };
-            }
-            let dir = out.unwrap_or_else(|| rundir::default_dir(&s.name));
-            rundir::prepare(&dir)?;
-            up(&s, &dir, in_process, placement, !no_figures, quiet)
-        }
+        Command::Check { scenario, set } => check(&scenario, &set),
+        Command::Up(args) => up_command(args),
     }
+}
+
+/// `check`: validate a scenario file and describe it.
+fn check(path: &std::path::Path, set: &[scenario::Override]) -> Result<ExitCode> {
+    let s = scenario::load_with(path, set)?;
+    println!(
+        "{}: ok: {} followers, {} obstacles, {} ticks of {} s, leader edges {:?}",
+        path.display(),
+        s.n_followers(),
+        s.obstacles.len(),
+        s.ticks(),
+        s.dt,
+        s.graph
+            .leader_edges
+            .iter()
+            .map(|i| i + 1)
+            .collect::<Vec<_>>()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `bench`: the transport sweep, or with `--scenario` whole runs.
+fn bench(a: BenchArgs) -> Result<ExitCode> {
+    if let Some(path) = &a.scenario {
+        return bench_whole(
+            path,
+            a.duration,
+            &a.set,
+            a.repeat,
+            a.out,
+            a.keep_runs,
+            a.quiet,
+        );
+    }
+    let extras = bench_extras(&a)?;
+    anyhow::ensure!(
+        !a.agents.is_empty() && a.agents.iter().all(|&n| (1..=64).contains(&n)),
+        "--agents: swarm sizes must be 1..=64"
+    );
+    let out_dir = a.out.unwrap_or_else(|| rundir::default_dir("bench"));
+    let table = orchestrator::bench::run_with(
+        &orchestrator::bench::BenchOptions {
+            agents: a.agents,
+            ticks: a.ticks,
+            out_dir: out_dir.clone(),
+            quiet: a.quiet,
+        },
+        &extras,
+    )?;
+    print!("{table}");
+    println!("wrote {}", out_dir.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The sweep's options beyond sizes and ticks (environment, then flags).
+fn bench_extras(a: &BenchArgs) -> Result<orchestrator::bench::BenchExtras> {
+    use orchestrator::bench::{BenchExtras, BenchMode, Pin, Transport};
+    let mut extras = BenchExtras::from_env()?;
+    extras.modes = a
+        .modes
+        .iter()
+        .map(|m| {
+            BenchMode::parse(m)
+                .with_context(|| format!("--modes: {m:?} is not lockstep or realtime"))
+        })
+        .collect::<Result<_>>()?;
+    extras.transports = a
+        .transports
+        .iter()
+        .map(|t| {
+            Transport::parse(t).with_context(|| {
+                format!("--transports: {t:?} is not iceoryx2, iceoryx2-event, uds or in-process")
+            })
+        })
+        .collect::<Result<_>>()?;
+    extras.repeat = a.repeat.unwrap_or(1).clamp(1, 99);
+    extras.realtime_ticks = a.realtime_ticks.max(10);
+    let pin = &a.pin;
+    extras.pin =
+        Pin::parse(pin).with_context(|| format!("--pin: {pin:?} is not {}", Pin::NAMES))?;
+    Ok(extras)
+}
+
+/// `--duration`: a positive number of seconds replaces the scenario's.
+fn set_duration(s: &mut Scenario, duration: Option<f64>) -> Result<()> {
+    if let Some(d) = duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds, got {d}"
+        );
+        s.duration = d;
+    }
+    Ok(())
+}
+
+/// A flag that SIGINT and SIGTERM set.
+fn stop_on_signals() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
+    }
+    Ok(stop)
 }
 
 /// `bench --scenario`: whole runs, in-process against lockstep.
@@ -458,13 +460,7 @@ fn bench_whole(
 ) -> Result<ExitCode> {
     use orchestrator::bench::whole;
     let mut s = scenario::load_with(path, set)?;
-    if let Some(d) = duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds, got {d}"
-        );
-        s.duration = d;
-    }
+    set_duration(&mut s, duration)?;
     let repeat = repeat.unwrap_or(3);
     anyhow::ensure!(
         (1..=99).contains(&repeat),
@@ -478,10 +474,7 @@ fn bench_whole(
             out_dir.display()
         );
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
-    }
+    let stop = stop_on_signals()?;
     let command = std::env::args()
         .map(|a| if a.contains(' ') { format!("{a:?}") } else { a })
         .collect::<Vec<_>>()
@@ -507,6 +500,32 @@ fn bench_whole(
     })
 }
 
+/// `up`: check the flags, load the scenario, prepare the run directory, run.
+fn up_command(a: UpArgs) -> Result<ExitCode> {
+    let placement = match a.pin {
+        Some(p) => Some(
+            multiproc::Placement::parse(&p)
+                .with_context(|| format!("--pin: {p:?} is not {}", multiproc::Placement::NAMES))?,
+        ),
+        None => None,
+    };
+    anyhow::ensure!(
+        placement.is_none() || !a.in_process,
+        "--pin applies to multi-process runs, not --in-process"
+    );
+    let mut s = scenario::load_with(&a.scenario, &a.set)?;
+    set_duration(&mut s, a.duration)?;
+    if let Some(m) = a.mode {
+        s.mode = match m {
+            ModeArg::Lockstep => Mode::Lockstep,
+            ModeArg::Realtime => Mode::Realtime,
+        };
+    }
+    let dir = a.out.unwrap_or_else(|| rundir::default_dir(&s.name));
+    rundir::prepare(&dir)?;
+    up(&s, &dir, a.in_process, placement, !a.no_figures, a.quiet)
+}
+
 fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
     if quiet {
         return ProgressBar::hidden();
@@ -529,83 +548,18 @@ fn up(
     with_figures: bool,
     quiet: bool,
 ) -> Result<ExitCode> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
-    }
+    let stop = stop_on_signals()?;
     let bar = progress_bar(s.ticks(), quiet);
     let (metrics, info) = if in_process {
-        let o = inprocess::run(s, dir, |done, _| bar.set_position(done), &stop)?;
-        let ending = if o.completed {
-            Ending::Completed
-        } else {
-            Ending::Interrupted
-        };
-        let mut extra = serde_json::Map::new();
-        extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
-        extra.insert("events".into(), serde_json::to_value(&o.events)?);
-        extra.insert(
-            "rejected_commands".into(),
-            serde_json::json!(o.rejected_commands),
-        );
-        let info = RunInfo {
-            scenario: s,
-            mode: "in-process",
-            ticks_done: o.ticks_done,
-            wall_s: o.wall_s,
-            ending,
-            plant_pid: None,
-            agent_pids: vec![],
-            missed_ticks: 0,
-            latency_us: Percentiles::default(),
-            extra,
-        };
-        (o.metrics, info)
+        up_in_process(s, dir, &bar, &stop)?
     } else {
-        let mut opts = multiproc::MultiOptions::new(s.mode, dir);
-        if placement.is_some() {
-            opts.placement = placement;
-        }
-        let b = bar.clone();
-        opts.progress = Some(Box::new(move |done, _| b.set_position(done)));
-        opts.stop = Some(Arc::clone(&stop));
-        let o = multiproc::run(s, opts)?;
-        let ending = match &o.stop {
-            multiproc::StopReason::Completed => Ending::Completed,
-            multiproc::StopReason::Interrupted => Ending::Interrupted,
-            multiproc::StopReason::ChildFailed(why) => Ending::ChildFailed(why.clone()),
-        };
-        let extra = o.summary_extra();
-        let mode = match s.mode {
-            Mode::Lockstep => "lockstep",
-            Mode::Realtime => "realtime",
-        };
-        let info = RunInfo {
-            scenario: s,
-            mode,
-            ticks_done: o.ticks_done,
-            wall_s: o.wall_s,
-            ending,
-            plant_pid: Some(o.plant_pid),
-            agent_pids: o.agent_pids.clone(),
-            missed_ticks: o.missed_ticks,
-            latency_us: o.latency_us,
-            extra,
-        };
-        (o.metrics.unwrap_or_default(), info)
+        up_multi_process(s, dir, placement, &bar, &stop)?
     };
     bar.finish_and_clear();
     let summary = report::summary(&metrics, &info)?;
     report::write_summary(dir, &summary)?;
     if with_figures {
-        let spans: Vec<figures::FaultSpan> = summary["faults"]
-            .as_array()
-            .map(|fs| {
-                fs.iter()
-                    .filter_map(|f| Some((f["start_s"].as_f64()?, f["end_s"].as_f64())))
-                    .collect()
-            })
-            .unwrap_or_default();
+        let spans = fault_spans(&summary);
         figures::draw_all(s, &metrics, &spans, &dir.join("figures")).context("drawing figures")?;
     }
     if !quiet {
@@ -616,4 +570,92 @@ fn up(
         Ending::Interrupted => ExitCode::from(130),
         Ending::ChildFailed(_) => ExitCode::from(3),
     })
+}
+
+/// The in-process reference run.
+fn up_in_process<'a>(
+    s: &'a Scenario,
+    dir: &std::path::Path,
+    bar: &ProgressBar,
+    stop: &Arc<AtomicBool>,
+) -> Result<(RunMetrics, RunInfo<'a>)> {
+    let o = inprocess::run(s, dir, |done, _| bar.set_position(done), stop)?;
+    let ending = if o.completed {
+        Ending::Completed
+    } else {
+        Ending::Interrupted
+    };
+    let mut extra = serde_json::Map::new();
+    extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
+    extra.insert("events".into(), serde_json::to_value(&o.events)?);
+    extra.insert(
+        "rejected_commands".into(),
+        serde_json::json!(o.rejected_commands),
+    );
+    let info = RunInfo {
+        scenario: s,
+        mode: "in-process",
+        ticks_done: o.ticks_done,
+        wall_s: o.wall_s,
+        ending,
+        plant_pid: None,
+        agent_pids: vec![],
+        missed_ticks: 0,
+        latency_us: Percentiles::default(),
+        extra,
+    };
+    Ok((o.metrics, info))
+}
+
+/// The multi-process run: one plant and one agent process per follower.
+fn up_multi_process<'a>(
+    s: &'a Scenario,
+    dir: &std::path::Path,
+    placement: Option<multiproc::Placement>,
+    bar: &ProgressBar,
+    stop: &Arc<AtomicBool>,
+) -> Result<(RunMetrics, RunInfo<'a>)> {
+    let mut opts = multiproc::MultiOptions::new(s.mode, dir);
+    if placement.is_some() {
+        opts.placement = placement;
+    }
+    let b = bar.clone();
+    opts.progress = Some(Box::new(move |done, _| b.set_position(done)));
+    opts.stop = Some(Arc::clone(stop));
+    let o = multiproc::run(s, opts)?;
+    let ending = match &o.stop {
+        multiproc::StopReason::Completed => Ending::Completed,
+        multiproc::StopReason::Interrupted => Ending::Interrupted,
+        multiproc::StopReason::ChildFailed(why) => Ending::ChildFailed(why.clone()),
+    };
+    let extra = o.summary_extra();
+    let mode = match s.mode {
+        Mode::Lockstep => "lockstep",
+        Mode::Realtime => "realtime",
+    };
+    let info = RunInfo {
+        scenario: s,
+        mode,
+        ticks_done: o.ticks_done,
+        wall_s: o.wall_s,
+        ending,
+        plant_pid: Some(o.plant_pid),
+        agent_pids: o.agent_pids.clone(),
+        missed_ticks: o.missed_ticks,
+        latency_us: o.latency_us,
+        extra,
+    };
+    Ok((o.metrics.unwrap_or_default(), info))
+}
+
+/// The faults of `summary.json` as (start, end) spans for the figures.
+fn fault_spans(summary: &serde_json::Value) -> Vec<figures::FaultSpan> {
+    summary["faults"]
+        .as_array()
+        .map(|fs| {
+            fs.iter()
+                .filter_map(|f| Some((f["start_s"].as_f64()?, f["end_s"].as_f64())))
+                .collect()
+        })
+        .unwrap_or_default()
 }
