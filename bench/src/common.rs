@@ -198,7 +198,7 @@ impl AgentCore {
     pub fn step(&mut self, world: &WorldMsg) -> (TimedEstimate, CommandMsg) {
         self.nb_buf.clear();
         self.nb_buf.extend(self.nb.iter().flatten().copied());
-        // As agent/src/main.rs: where this agent computes, for the plant's wait.
+        // As runtime::agent: where this agent computes, for the plant's wait.
         let cpu = runtime::wait::current_cpu_tag();
         let c0 = now_ns();
         let leader = if proto::has_leader_edge(self.i) {

@@ -5,11 +5,13 @@
 //! listener (with a timeout: 0.10 can lose a wake-up) and every world and
 //! command is followed by a `notify`.
 //!
-//! The loops mirror `plant/src/main.rs` and `agent/src/main.rs`: the plant
-//! publishes the leader (read by agents 0 and 1 only) and the world, then
-//! collects one command per agent; an agent takes in the leader and its
-//! ring neighbours' estimates, computes, publishes its estimate, then its
-//! command.
+//! Not yet the runtime's own loops: these are a second, trimmed copy of the
+//! protocol of `runtime::plant` and `runtime::agent` (no inbox, failsafe,
+//! recorder or fault handling), so the bench measures the transport and the
+//! wait strategy, not the runtime's whole tick. The plant publishes the
+//! leader (read by agents 0 and 1 only) and the world, then collects one
+//! command per agent; an agent takes in the leader and its ring neighbours'
+//! estimates, computes, publishes its estimate, then its command.
 
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -110,7 +112,7 @@ fn command_wake_svc(node: &Node<ipc::Service>, run_id: &str) -> Result<services:
 }
 
 /// The newest world: read in place from the held sample (`iox_in_place`,
-/// the default, as agent/src/main.rs does), or copied out of shared memory.
+/// the default, as runtime::agent does), or copied out of shared memory.
 struct WorldIn {
     copy: WorldMsg,
     sample: Option<Sample<ipc::Service, WorldMsg, ()>>,
@@ -119,7 +121,7 @@ struct WorldIn {
 
 impl WorldIn {
     /// Take every pending world, keep the newest; true if there was one.
-    /// `next` (lockstep, as agent/src/main.rs): once that tick is in,
+    /// `next` (lockstep, as runtime::agent): once that tick is in,
     /// nothing newer can be queued: stop without an empty receive.
     #[inline]
     fn poll(&mut self, sub: &Sub<WorldMsg>, next: Option<u64>) -> Result<bool> {
@@ -215,7 +217,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     };
     let mut watch = Watch::new(cfg.orchestrator_pid, 0);
 
-    // ---- every agent connected (as plant/src/main.rs) ------------------------
+    // ---- every agent connected (as runtime::plant) ------------------------
     let leader_subs = (0..n).filter(|&i| proto::has_leader_edge(i)).count();
     let mut ready = vec![false; n];
     let setup = Instant::now();
@@ -251,12 +253,12 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
     let dt = cfg.dt_ns as f64 * 1e-9;
     let mut tracks = Tracks::new(n, cfg.warmup);
     let mut msg = WorldMsg::default();
-    // `waiting_for` (lockstep, as plant/src/main.rs): an agent sends one
+    // `waiting_for` (lockstep, as runtime::plant): an agent sends one
     // command per tick, so the plant stops reading an agent once its command
     // for that tick is in (no further, empty receive) and skips it on later
     // polls: a poll costs one receive per agent still computing.
     // The CPU each agent last computed on (`CommandMsg::cpu`), for the
-    // lockstep wait (as plant/src/main.rs).
+    // lockstep wait (as runtime::plant).
     let mut cpus = vec![0u32; n];
     let drain = |tracks: &mut Tracks,
                  msg: &mut WorldMsg,
@@ -316,7 +318,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                 if tracks.outstanding(k) == 0 {
                     break;
                 }
-                // As plant/src/main.rs: only agents on other cores still
+                // As runtime::plant: only agents on other cores still
                 // computing: spin, don't yield, within the tick's budget.
                 let others = wait::others_only(
                     mine,
@@ -342,7 +344,7 @@ pub fn plant(cfg: &NodeConfig) -> Result<NodeReport> {
                 }
             }
         } else {
-            // Realtime (as plant/src/main.rs): collect until just before the next deadline.
+            // Realtime (as runtime::plant): collect until just before the next deadline.
             let next = deadline + period;
             let mut backoff = Backoff::new(WaitPolicy {
                 spin_for: Duration::from_micros(150),
@@ -464,7 +466,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         Ok(stop)
     };
 
-    // ---- connect, announce, wait for tick 0 (as agent/src/main.rs) ------------
+    // ---- connect, announce, wait for tick 0 (as runtime::agent) ------------
     let mut last_ready: Option<Instant> = None;
     let setup = Instant::now();
     let mut backoff = Backoff::new(WaitPolicy::SETUP);
@@ -514,7 +516,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
     loop {
         // Realtime only: when this tick's world arrived (no clock read in lockstep).
         let started = realtime.then(Instant::now);
-        // As agent/src/main.rs: read the leader up to this tick (a newer
+        // As runtime::agent: read the leader up to this tick (a newer
         // one waits for its own), each neighbour up to its estimate of the
         // previous world: no empty receives.
         let k = w.get().tick;
@@ -562,7 +564,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
             continue;
         }
         if realtime {
-            // As agent/src/main.rs: sleep until shortly before the next world is due.
+            // As runtime::agent: sleep until shortly before the next world is due.
             if let Some(started) = started {
                 let due = started + tick_len;
                 let now = Instant::now();
@@ -575,7 +577,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         let next = (!realtime).then_some(k + 1);
         let mut backoff = Backoff::new(policy);
         if next.is_some() {
-            // As agent/src/main.rs: world k+1 needs this command first:
+            // As runtime::agent: world k+1 needs this command first:
             // yield before the first poll.
             wait::yield_now();
         }

@@ -1,8 +1,8 @@
 //! `orchestrator bench`: communication cost of the tick protocol, measured
 //! side by side for iceoryx2, Unix domain sockets and in-process threads.
 //!
-//! Every measurement runs the runtime's tick protocol (DESIGN.md "Tick
-//! protocol") with the runtime's message types from `ipc_types` — the world
+//! Every measurement runs the runtime's tick protocol (docs/ARCHITECTURE.md,
+//! "One tick, step by step") with the runtime's message types from `ipc_types` — the world
 //! ([`ipc_types::WorldMsg`], its full fixed size), the leader (to agents 0
 //! and 1 only), one estimate per agent read by its ring neighbours, one
 //! command per agent — but a trivial agent (u = −(p − χ − offset) − (v − ς)),
@@ -37,9 +37,9 @@
 //! settings are environment variables only (read by [`run`] and
 //! [`BenchExtras::from_env`]): `SAFESWARM_BENCH_WARMUP` (1000 ticks) and
 //! `SAFESWARM_BENCH_IN_PLACE` (default `1`: iceoryx2 agents read the world in
-//! place from the held sample, as `agent/src/main.rs` does; `0`: copy it out
+//! place from the held sample, as `runtime::agent` does; `0`: copy it out
 //! first). The plant writes only the used entries of
-//! the world ([`ipc_types::services::WorldPublisher`], as `plant/src/main.rs`).
+//! the world ([`ipc_types::services::WorldPublisher`], as `runtime::plant`).
 
 mod common;
 mod inproc;
@@ -145,7 +145,7 @@ pub struct BenchExtras {
     pub warmup: u64,
     pub pin: Pin,
     /// iceoryx2 agents read the world in place (zero-copy) instead of
-    /// copying it out of shared memory as `agent/src/main.rs` does.
+    /// copying it out of shared memory as `runtime::agent` does.
     pub iox_in_place: bool,
 }
 

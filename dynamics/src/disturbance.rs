@@ -46,7 +46,7 @@ fn term_arg(term: &SineTerm, i: usize, t: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// The disturbance set suggested in DESIGN.md:
+    /// The disturbance set of the design choices (docs/ARCHITECTURE.md):
     /// Θ_i = [0.3 sin(0.5t+i), 0.3 cos(0.4t+i), 0.2 sin(0.3t)], plus a second
     /// term on x so per-axis sums are exercised.
     fn design_disturbance() -> Disturbance {

@@ -5,8 +5,8 @@ use scenario::*;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 /// The paper's Section 5 set-up, cut to `n` followers (n ≤ 4 uses the paper's
-/// states; more followers are placed on a line), with DESIGN.md's
-/// disturbance and the given tick and sub-steps.
+/// states; more followers are placed on a line), with the disturbance of
+/// the design choices (docs/ARCHITECTURE.md) and the given tick and sub-steps.
 pub fn scenario_with(n: usize, dt: f64, substeps: u32) -> Scenario {
     let paper_p0 = [
         [30.0, 65.0, 3.0],

@@ -117,7 +117,7 @@ pub struct LinkAge {
 }
 
 /// What an agent's inbox did with its neighbours' estimates
-/// (`agent::inbox::InboxStats`).
+/// (`swarm::inbox::InboxStats`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct InboxCounts {
     pub received: u64,
@@ -154,7 +154,7 @@ pub enum PlantCommand {
 /// Final report of the plant.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlantDone<M, F = serde_json::Value> {
-    /// `plant::record::RunMetrics`.
+    /// `swarm::record::RunMetrics`.
     pub metrics: M,
     /// Ticks integrated.
     pub ticks_done: u64,

@@ -1,6 +1,6 @@
 //! The multi-process runtime behind `orchestrator up`: one `plant` process
 //! (the tick master) and one `agent` process per follower, talking over
-//! iceoryx2 shared memory (DESIGN.md "Tick protocol").
+//! iceoryx2 shared memory (docs/ARCHITECTURE.md "One tick, step by step").
 //!
 //! [`run`]:
 //! 1. removes what dead orchestrators left (shared memory and iceoryx2 roots

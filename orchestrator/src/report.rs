@@ -1,4 +1,4 @@
-//! `summary.json` (DESIGN.md "Run outputs") and the short human summary
+//! `summary.json` (docs/ARCHITECTURE.md "Run outputs") and the short human summary
 //! printed at the end of a run.
 
 use std::path::Path;
@@ -50,9 +50,8 @@ pub struct RunInfo<'a> {
 /// observer, disturbance_observer, qp, ...) plus the run information.
 /// The metrics' `series` (figure data) is left out.
 ///
-/// DESIGN.md lists both a tick count `ticks` and an object `ticks` with
-/// `missed` and `latency_us`; JSON cannot hold both, so `ticks` is the object
-/// and carries the count as `ticks.count`.
+/// `ticks` is an object (`missed`, `latency_us`, …) that carries the tick
+/// count as `ticks.count`.
 pub fn summary<M: Serialize>(metrics: &M, info: &RunInfo<'_>) -> Result<Value> {
     let mut root = match serde_json::to_value(metrics).context("serialising run metrics")? {
         Value::Object(m) => m,

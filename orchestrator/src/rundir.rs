@@ -1,4 +1,4 @@
-//! The run directory: where a run's outputs go (DESIGN.md "Run outputs").
+//! The run directory: where a run's outputs go (docs/ARCHITECTURE.md "Run outputs").
 
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;

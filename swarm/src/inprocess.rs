@@ -1,5 +1,5 @@
 //! `--in-process`: the plant and every follower in one process, no IPC, with
-//! the same rules as the multi-process runtime, called from the same code
+//! the rules of the multi-process runtime, called from the same code
 //! ([`Follower::step`], [`Schedule::at`], [`Applied::decide`], the
 //! [`Recorder`] and the [`FaultLog`]). This is the reference for
 //! correctness (lockstep must reproduce its `trajectory.csv` bit for bit)

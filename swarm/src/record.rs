@@ -8,7 +8,7 @@
 //! # `trajectory.csv`
 //!
 //! Header [`CSV_HEADER`]: `tick,t,agent,px,py,pz,vx,vy,vz,ux,uy,uz,unx,uny,unz,err,h_min,status`
-//! (DESIGN.md's columns plus `status`, see [`FollowerStatus`]).
+//! (with a `status` column, see [`FollowerStatus`]).
 //! One row per follower for every recorded tick k with `k % decimation == 0`.
 //!
 //! - `agent` is the 1-based follower number of the paper (follower `i` in code is `i + 1`).

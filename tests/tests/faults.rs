@@ -240,7 +240,7 @@ fn stall_holds_then_brakes_and_resumes_identically() {
 
 /// A stall shorter than the world queue (8 samples): on SIGCONT the agent
 /// finds the world after its last one still queued and must read on to the
-/// newest (agent/src/main.rs `newest_world`), as the reference does. It
+/// newest (runtime::agent `newest_world`), as the reference does. It
 /// failed about 1 run in 25 while SIGCONT's handler could run on the stdin
 /// thread (ipc_types::child::start now blocks SIGCONT there).
 #[test]

@@ -1,5 +1,5 @@
 //! Defaults of the optional keys: the values of `scenarios/paper.toml`
-//! (paper Section 5 plus the choices of DESIGN.md); and the limits of the
+//! (paper Section 5 plus the design choices of docs/ARCHITECTURE.md); and the limits of the
 //! format that keep a run finite and its numbers representable.
 
 use crate::model::{ControlGains, DoGains, ObserverGains, ObserverInit, Runtime, Vec3};
@@ -16,7 +16,7 @@ pub const DEFAULT_CONTROL: ControlGains = ControlGains {
     sig_eps: 1e-3,
 };
 
-/// DESIGN.md: k1 = k2 = 1.5, k3 = 0.2, a1/a2 = 1.5, b1/b2 = 0.5.
+/// Design choice (docs/ARCHITECTURE.md): k1 = k2 = 1.5, k3 = 0.2, a1/a2 = 1.5, b1/b2 = 0.5.
 pub const DEFAULT_OBSERVER: ObserverGains = ObserverGains {
     k1: 1.5,
     k2: 1.5,
@@ -39,7 +39,7 @@ pub const DEFAULT_DO: DoGains = DoGains {
     n2: 1.5,
 };
 
-/// DESIGN.md: λ1 = λ2 = 1, δ2* = 0.05, |u_j| ≤ 15. `delta1` defaults to the
+/// Design choice (docs/ARCHITECTURE.md): λ1 = λ2 = 1, δ2* = 0.05, |u_j| ≤ 15. `delta1` defaults to the
 /// scenario's disturbance bound (not a constant).
 pub const DEFAULT_LAMBDA: f64 = 1.0;
 pub const DEFAULT_DELTA2: f64 = 0.05;

@@ -25,7 +25,7 @@
 //!
 //! The gain tables and `[safety]`/`[runtime]` may be omitted key by key; the
 //! defaults are the set of `scenarios/paper.toml` (paper Section 5 plus the
-//! choices of DESIGN.md), see the `DEFAULT_*` constants.
+//! design choices of docs/ARCHITECTURE.md), see the `DEFAULT_*` constants.
 //!
 //! Loading runs in four passes, each of which can stop with an error naming
 //! `FILE:LINE:COLUMN: FIELD` (a file read from disk is first decoded as
