@@ -1,0 +1,447 @@
+//! Faults at the plant: the schedule and reports, and the tick-start
+//! actions on agents (kills, stalls, deaths, restarts, live commands).
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use iceoryx2::node::NodeState as IoxNodeState;
+use iceoryx2::prelude::*;
+use ipc_types::{link_kind, status, DeadAgent, LinkFaultMsg, PlantCommand, RunNote};
+use scenario::{Corruption, FaultKind};
+use swarm::faultlog::FaultLog;
+use swarm::schedule::{Action, Schedule};
+
+use super::ports::port_err;
+use super::{Event, Rt, TickTrack};
+use crate::child::{self, StopCause};
+use crate::wait::{Backoff, WaitPolicy};
+
+/// The plant's fault machinery: the schedule, the per-fault reports and
+/// the run-log lines. Track i is fault i of the schedule and report i of the
+/// log.
+pub(super) struct Faults {
+    schedule: Schedule,
+    pub(super) log: FaultLog,
+    /// Per track: wall-clock onset (for `detection_ms`).
+    onset: Vec<Option<Instant>>,
+    pub(super) notes: Vec<RunNote>,
+    /// Lockstep: agents to SIGCONT right after the next world is published.
+    resume_after_publish: Vec<usize>,
+}
+
+impl Faults {
+    pub(super) fn new(sc: &scenario::Scenario) -> Self {
+        let log = FaultLog::new(sc);
+        Self {
+            onset: vec![None; log.len()],
+            schedule: Schedule::new(sc),
+            log,
+            notes: Vec::new(),
+            resume_after_publish: Vec::new(),
+        }
+    }
+
+    fn note(&mut self, k: u64, text: String) {
+        child::log("plant", &text);
+        self.notes.push(RunNote {
+            tick: k,
+            order: 0,
+            text,
+        });
+    }
+
+    /// A live fault from tick `k` (already validated).
+    fn add_live(&mut self, kind: FaultKind, k: u64, end: Option<u64>, onset: Instant) -> usize {
+        self.log.add(&kind, "live", k, end);
+        self.onset.push(Some(onset));
+        self.schedule.add(kind, k, end)
+    }
+
+    fn set_detection(&mut self, track: usize, since: Instant) {
+        self.log
+            .set_detection_ms_of(track, since.elapsed().as_secs_f64() * 1e3);
+    }
+
+    /// After `FaultLog::observe` of tick `k`: wall-clock latency of the faults
+    /// first seen at this tick.
+    pub(super) fn detections(&mut self, k: u64) {
+        for idx in 0..self.log.len() {
+            let seen_now = self
+                .log
+                .report(idx)
+                .is_some_and(|r| r.detected_tick == Some(k) && r.detection_ms.is_none());
+            if seen_now {
+                if let Some(Some(t)) = self.onset.get(idx).copied() {
+                    self.set_detection(idx, t);
+                }
+            }
+        }
+    }
+}
+
+/// Wait (bounded) until `cond` holds; true if it did.
+fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let mut b = Backoff::new(WaitPolicy::SETUP);
+    loop {
+        if cond() {
+            return true;
+        }
+        if b.elapsed() > limit {
+            return false;
+        }
+        b.idle_sleep();
+    }
+}
+
+impl Rt<'_> {
+    /// Declare agent `i` dead at tick `k` (no waiting, failsafe from now on).
+    /// `live`: not scripted — a live `kill` fault is added to the report with
+    /// its detection latency (from the agent's last command).
+    pub(super) fn declare_dead(
+        &mut self,
+        i: usize,
+        k: u64,
+        reason: String,
+        live: bool,
+        tracks: &mut VecDeque<TickTrack>,
+    ) {
+        if self.agents[i].dead {
+            return;
+        }
+        let a = &mut self.agents[i];
+        a.dead = true;
+        a.stalled = false;
+        a.tick_msg = None;
+        let last_seen = a.last_seen;
+        let d = DeadAgent {
+            agent: i,
+            tick: k,
+            reason: reason.clone(),
+        };
+        self.events.send(&Event::AgentDead(d.clone()));
+        self.stats.dead.push(d);
+        if live {
+            let track = self
+                .faults
+                .add_live(FaultKind::Kill { agent: i }, k, None, last_seen);
+            self.faults.set_detection(track, last_seen);
+            let t = self.t_of(k);
+            self.faults
+                .note(k, format!("t={t:.3} follower {}: lost ({reason})", i + 1));
+        } else {
+            child::log(
+                "plant",
+                &format!("agent {i} declared dead at tick {k}: {reason}"),
+            );
+        }
+        for tr in tracks.iter_mut() {
+            if !tr.got[i] {
+                tr.got[i] = true;
+                tr.remaining = tr.remaining.saturating_sub(1);
+            }
+        }
+    }
+
+    /// Remove the iceoryx2 resources of dead nodes (a killed agent's ports)
+    /// so that a restarted agent can connect again.
+    fn cleanup_dead_nodes(&self) -> (usize, usize) {
+        let (mut ok, mut failed) = (0, 0);
+        let _ = Node::<ipc::Service>::list(self.iox, |st| {
+            if let IoxNodeState::Dead(d) = st {
+                match d.try_remove_stale_resources() {
+                    Ok(()) => ok += 1,
+                    Err(_) => failed += 1,
+                }
+            }
+            CallbackProgression::Continue
+        });
+        (ok, failed)
+    }
+
+    /// Ask for agent `i` to be started again at tick `k`.
+    fn begin_restart(&mut self, i: usize, k: u64) {
+        let a = &self.agents[i];
+        if !a.dead || a.restarting.is_some() {
+            return;
+        }
+        let old = a.pid;
+        // The old process must be gone for its node to count as dead.
+        wait_for(Duration::from_secs(2), || !child::pid_alive(old));
+        let (ok, failed) = self.cleanup_dead_nodes();
+        child::log(
+            "plant",
+            &format!(
+                "restart of agent {i} at tick {k}: removed {ok} dead node(s) ({failed} failed)"
+            ),
+        );
+        self.agents[i].restarting = Some((Instant::now(), old));
+        self.events.send(&Event::Respawn { agent: i, tick: k });
+    }
+
+    /// Readiness of restarting agents (READY with a new pid, command
+    /// publisher connected); the ones ready join at tick `k`.
+    fn poll_restarts(&mut self, k: u64) -> Result<()> {
+        if self.agents.iter().all(|a| a.restarting.is_none()) {
+            return Ok(());
+        }
+        let n = self.agents.len();
+        while let Some(s) = self
+            .ports
+            .status
+            .receive()
+            .map_err(|e| port_err("status receive", e))?
+        {
+            let i = s.agent as usize;
+            if s.kind != status::READY || i >= n {
+                continue;
+            }
+            let Some((_, old)) = self.agents[i].restarting else {
+                continue;
+            };
+            if s.pid == old || s.pid == 0 {
+                continue;
+            }
+            if self.ports.command_svcs[i]
+                .dynamic_config()
+                .number_of_publishers()
+                == 0
+            {
+                continue;
+            }
+            let _ = self.ports.commands[i].has_samples();
+            let a = &mut self.agents[i];
+            a.pid = s.pid;
+            a.dead = false;
+            a.stalled = false;
+            a.restarting = None;
+            a.latest = None;
+            a.tick_msg = None;
+            a.last_seen = Instant::now();
+            let t = self.t_of(k);
+            self.faults
+                .note(k, format!("t={t:.3} follower {}: restarted", i + 1));
+        }
+        Ok(())
+    }
+
+    /// Lockstep: wait until every restarting agent is ready (bounded; one
+    /// that does not come up stays dead).
+    fn wait_restarts(&mut self, k: u64) -> Result<Option<StopCause>> {
+        let limit = Duration::from_secs(30);
+        let mut b = Backoff::new(WaitPolicy::SETUP);
+        loop {
+            self.poll_restarts(k)?;
+            let pending: Vec<usize> = (0..self.agents.len())
+                .filter(|&i| self.agents[i].restarting.is_some())
+                .collect();
+            if pending.is_empty() {
+                return Ok(None);
+            }
+            if let Err(c) = self.live.check() {
+                return Ok(Some(c));
+            }
+            for &i in &pending {
+                let since = self.agents[i].restarting.map(|r| r.0);
+                if since.is_some_and(|t| t.elapsed() > limit) {
+                    self.agents[i].restarting = None;
+                    let t = self.t_of(k);
+                    self.faults.note(
+                        k,
+                        format!(
+                            "t={t:.3} follower {}: restart failed (not ready after {} s); stays dead",
+                            i + 1,
+                            limit.as_secs()
+                        ),
+                    );
+                }
+            }
+            b.idle_sleep();
+        }
+    }
+
+    /// Validate a live fault against the scenario.
+    fn check_live(&self, kind: &FaultKind) -> Result<(), String> {
+        let sc = &self.cfg.scenario;
+        let n = sc.n_followers();
+        match kind {
+            FaultKind::Kill { agent }
+            | FaultKind::Stall { agent }
+            | FaultKind::Corrupt { agent, .. } => {
+                if *agent >= n {
+                    return Err(format!("no follower {}", agent + 1));
+                }
+            }
+            FaultKind::Delay { links, .. }
+            | FaultKind::Drop { links, .. }
+            | FaultKind::Partition { links } => {
+                for &(a, b) in links {
+                    if a >= n || b >= n || !sc.graph.neighbours(b).contains(&a) {
+                        return Err(format!("{} → {} is not a link of the graph", a + 1, b + 1));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Live commands from the orchestrator, applied from tick `k`.
+    fn take_live_commands(&mut self, k: u64) {
+        for line in child::take_commands() {
+            let cmd = match ipc_types::from_line::<PlantCommand>(&line) {
+                Ok(c) => c,
+                Err(e) => {
+                    child::log("plant", &format!("unreadable command {line:?}: {e}"));
+                    continue;
+                }
+            };
+            match cmd {
+                PlantCommand::Fault {
+                    kind,
+                    duration_ticks,
+                } => {
+                    if let Err(e) = self.check_live(&kind) {
+                        child::log("plant", &format!("live fault refused: {e}"));
+                        continue;
+                    }
+                    let end = duration_ticks.map(|d| k + d.max(1));
+                    let track = self.faults.add_live(kind.clone(), k, end, Instant::now());
+                    self.publish_link_fault(&kind, k, end, track);
+                }
+                PlantCommand::Restart { agent } => {
+                    if agent < self.agents.len() && self.agents[agent].dead {
+                        self.faults.log.end_latest("kill", agent, k);
+                        self.begin_restart(agent, k);
+                    } else {
+                        child::log(
+                            "plant",
+                            &format!("restart of follower {} refused: it is not dead", agent + 1),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A live link fault goes to the agents (before world `k`).
+    fn publish_link_fault(&self, kind: &FaultKind, k: u64, end: Option<u64>, track: usize) {
+        let (links, code, delay, p, seed) = match kind {
+            FaultKind::Delay { links, ticks } => (links, link_kind::DELAY, *ticks as u64, 0.0, 0),
+            FaultKind::Drop {
+                links,
+                probability,
+                seed,
+            } => (links, link_kind::DROP, 0, *probability, *seed),
+            FaultKind::Partition { links } => (links, link_kind::PARTITION, 0, 0.0, 0),
+            _ => return,
+        };
+        for &(from, to) in links {
+            let m = LinkFaultMsg {
+                kind: code,
+                _reserved: track as u32,
+                from: from as u32,
+                to: to as u32,
+                start_tick: k,
+                end_tick: end.unwrap_or(u64::MAX),
+                delay_ticks: delay,
+                probability: p,
+                seed,
+            };
+            match self.ports.faults.send_copy(m) {
+                Ok(_) => {
+                    let sent = &self.ports.faults_sent;
+                    sent.set(sent.get().wrapping_add(1));
+                }
+                Err(e) => child::log("plant", &format!("live link fault not sent: {e:?}")),
+            }
+        }
+    }
+
+    /// Everything that happens at the start of tick `k`, before world `k`:
+    /// live commands, then scripted/live faults that start or end at `k`
+    /// (in the reference's order: per fault, its start then its end).
+    pub(super) fn begin_tick(
+        &mut self,
+        k: u64,
+        tracks: &mut VecDeque<TickTrack>,
+    ) -> Result<Option<StopCause>> {
+        self.take_live_commands(k);
+        let lockstep = self.lockstep();
+        let t = self.t_of(k);
+        let mut restarted = false;
+        let transitions: Vec<_> = self.faults.schedule.at(k).collect();
+        for tr in transitions {
+            let track = tr.track;
+            let onset = Instant::now();
+            if tr.action.is_start() && self.faults.onset[track].is_none() {
+                self.faults.onset[track] = Some(onset);
+            }
+            match tr.action {
+                Action::Kill(agent) if !self.agents[agent].dead => {
+                    let pid = self.agents[agent].pid;
+                    child::send_signal(pid, libc::SIGKILL);
+                    if lockstep {
+                        // It must not see world k: wait until it is gone.
+                        wait_for(Duration::from_secs(2), || !child::pid_alive(pid));
+                    }
+                    self.faults.set_detection(track, onset);
+                    self.faults
+                        .note(k, format!("t={t:.3} follower {}: killed", agent + 1));
+                    self.declare_dead(agent, k, "killed (fault)".into(), false, tracks);
+                }
+                Action::Stall(agent) if !self.agents[agent].dead => {
+                    let pid = self.agents[agent].pid;
+                    child::send_signal(pid, libc::SIGSTOP);
+                    if lockstep {
+                        wait_for(Duration::from_secs(2), || {
+                            !matches!(child::proc_state(pid), Some('R' | 'S' | 'D'))
+                        });
+                    }
+                    self.faults.set_detection(track, onset);
+                    self.agents[agent].stalled = true;
+                }
+                Action::Corrupt(agent, Corruption::OutOfOrder) if lockstep => {
+                    self.agents[agent].ooo = true
+                }
+                Action::Restart(agent) => {
+                    self.begin_restart(agent, k);
+                    restarted = true;
+                }
+                Action::Resume(agent) => {
+                    let a = &mut self.agents[agent];
+                    if a.stalled {
+                        a.stalled = false;
+                        a.last_seen = Instant::now();
+                        if lockstep {
+                            self.faults.resume_after_publish.push(agent);
+                        } else {
+                            child::send_signal(a.pid, libc::SIGCONT);
+                        }
+                    }
+                }
+                Action::Uncorrupt(agent, Corruption::OutOfOrder) => {
+                    let a = &mut self.agents[agent];
+                    a.ooo = false;
+                    a.tick_msg = None;
+                }
+                _ => {}
+            }
+        }
+        if lockstep {
+            if restarted || self.agents.iter().any(|a| a.restarting.is_some()) {
+                return self.wait_restarts(k);
+            }
+        } else {
+            self.poll_restarts(k)?;
+        }
+        Ok(None)
+    }
+
+    /// Right after world `k` is published (lockstep): resume stalled agents,
+    /// whose newest world is now `k`.
+    pub(super) fn after_publish(&mut self) {
+        for i in std::mem::take(&mut self.faults.resume_after_publish) {
+            child::send_signal(self.agents[i].pid, libc::SIGCONT);
+        }
+    }
+}

@@ -1,0 +1,440 @@
+//! The plant process: the tick master of a multi-process run.
+//!
+//! Started by `orchestrator up` with a [`ipc_types::LaunchConfig`] on stdin.
+//! Each tick k it publishes the leader state (`<run>/leader`, read only by
+//! followers with a_i0 = 1) and the world (`<run>/world`), collects one
+//! command per live agent (`<run>/command/<i>`), records tick k with the same
+//! `swarm::record::Recorder` as the in-process reference, and integrates (3)
+//! to tick k+1 with the commands held constant.
+//!
+//! - lockstep: waits for every live agent's tick-k command (bounded
+//!   `sched_yield` polling, then short naps), so the run is deterministic;
+//! - realtime: ticks on the wall clock at dt; at each deadline it uses the
+//!   newest command each agent has sent (zero-order hold) and counts the
+//!   commands that were late as missed deadlines.
+//!
+//! What each UAV gets is decided by `swarm::failsafe::Applied` (the agent's
+//! command of this tick when valid, else hold the last valid command for
+//! `runtime.agent_timeout_ticks`, then brake to hover), the rule the
+//! in-process reference calls too. The plant never blocks forever on an agent:
+//! - an agent whose process is gone (a scripted kill, `kill -9` by a user,
+//!   `orchestrator kill`, a crash) is declared dead (trajectory status
+//!   `dead`) within ~10 ms of wall time; lockstep also gives up on an agent
+//!   that sends nothing for max(agent_timeout_ticks ms, 1 s): it is fenced
+//!   (SIGKILL, so it cannot come back with stale state) and declared dead;
+//!   realtime treats a silent live agent with the failsafe only;
+//! - every death that was not scripted is a live `kill` fault in the fault
+//!   report, with its detection latency (wall clock from the agent's last
+//!   command to the declaration).
+//!
+//! Scripted faults (the scenario's `[[faults]]`) and live ones (lines on
+//! stdin, [`ipc_types::PlantCommand`], sent by the orchestrator for
+//! `orchestrator stall|delay|... RUN`) act at the start of a tick k, before
+//! world k is published, in the order of `swarm::schedule::Schedule`, so a
+//! lockstep run is reproducible and equal to the in-process reference:
+//! - `kill`: SIGKILL of the agent's pid; the plant waits (bounded) until the
+//!   process is gone, then treats it as dead from tick k. At the end of a
+//!   kill with a duration (restart) it removes the dead node's iceoryx2
+//!   resources (`Node::list` → `NodeState::Dead` → `remove_stale_resources`),
+//!   asks the orchestrator for a fresh process ([`ipc_types::PlantEvent::Respawn`])
+//!   and (lockstep) waits for its readiness before publishing world k;
+//! - `stall`: SIGSTOP (lockstep waits until the process is stopped), no
+//!   waiting for it during the stall; at the end, SIGCONT right after world
+//!   k is published, so the resumed agent's newest world is k;
+//! - `corrupt`: the agent corrupts its own output; with `out_of_order` the
+//!   plant takes whatever single message the agent sends for the tick (its
+//!   stamp is wrong on purpose), records its diagnostics and applies the
+//!   failsafe; invalid commands (non-finite, outside U) are rejected by the
+//!   failsafe and counted;
+//! - link faults: scripted ones act in the agents' inboxes; live ones are
+//!   published on `<run>/faults` before world k.
+//!
+//! `swarm::faultlog::FaultLog` observes every tick; its reports travel back
+//! in [`ipc_types::PlantDone`] (`summary.json` → `faults`).
+//!
+//! Reports to the orchestrator are JSON lines on stdout
+//! ([`ipc_types::PlantEvent`]); diagnostics go to stderr.
+
+mod faults;
+mod loops;
+mod ports;
+mod sink;
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use dynamics::Plant;
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use ipc_types::{
+    control, status, CommandMsg, ControlMsg, DeadAgent, LaunchConfig, Percentiles, PlantDone,
+    PlantEvent, Role, ServiceNames, StatusMsg, MAX_FOLLOWERS, MAX_OBSTACLES, PLANT_NODE,
+};
+use scenario::Mode;
+use swarm::faultlog::FaultReport;
+use swarm::record::{Recorder, RunMetrics};
+
+use crate::child::{self, EventWriter, Liveness, StopCause};
+use crate::wait::{Backoff, WaitPolicy};
+use faults::Faults;
+use ports::{open_ports, port_err, wiring, Ports};
+use sink::RecordSink;
+
+type Event = PlantEvent<RunMetrics, FaultReport>;
+
+/// The plant process. Exit status: 0 done (completed or stopped), 1 error,
+/// 2 no launch configuration.
+pub fn main() -> ExitCode {
+    let (cfg, mut events) = match child::start() {
+        Ok(x) => x,
+        Err(e) => {
+            child::log("plant", &format!("cannot start: {e}"));
+            return ExitCode::from(2);
+        }
+    };
+    match run(&cfg, &mut events) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let message = format!("{e:#}");
+            child::log("plant", &message);
+            events.send(&Event::Error { message });
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// Commands outstanding for one published tick.
+struct TickTrack {
+    tick: u64,
+    /// `WorldMsg::published_ns` of this tick (CLOCK_MONOTONIC ns).
+    published_ns: u64,
+    got: Vec<bool>,
+    remaining: usize,
+}
+
+/// Per-agent liveness as the plant sees it.
+struct AgentState {
+    pid: u32,
+    /// Process gone (or given up on); the failsafe flies its UAV.
+    dead: bool,
+    /// Under a stall (SIGSTOP): not waited for.
+    stalled: bool,
+    /// Lockstep under a scripted `out_of_order` corruption: wait for one
+    /// message per tick, whatever its stamp.
+    ooo: bool,
+    /// A restart is under way: (requested at, pid of the dead process).
+    restarting: Option<(Instant, u32)>,
+    /// Newest command received (any tick).
+    latest: Option<CommandMsg>,
+    /// `ooo`: the message received for the current tick.
+    tick_msg: Option<CommandMsg>,
+    /// When (wall) the newest message arrived.
+    last_seen: Instant,
+    /// [`CommandMsg::cpu`] of the newest message: where it computes.
+    cpu: u32,
+}
+
+impl AgentState {
+    /// The plant waits for (lockstep) / expects (realtime) a command of this agent.
+    fn expected(&self) -> bool {
+        !self.dead && !self.stalled
+    }
+}
+
+struct Stats {
+    latency_ns: Histogram<u64>,
+    missed_ticks: u64,
+    missed_per_agent: Vec<u64>,
+    overruns: u64,
+    max_lateness: Duration,
+    dead: Vec<DeadAgent>,
+    out_of_order: u64,
+}
+
+fn percentiles_us(h: &Histogram<u64>) -> Percentiles {
+    if h.is_empty() {
+        return Percentiles::default();
+    }
+    let us = |ns: u64| ns as f64 / 1000.0;
+    Percentiles {
+        count: h.len(),
+        mean: h.mean() / 1000.0,
+        p50: us(h.value_at_quantile(0.5)),
+        p90: us(h.value_at_quantile(0.9)),
+        p99: us(h.value_at_quantile(0.99)),
+        p999: us(h.value_at_quantile(0.999)),
+        max: us(h.max()),
+    }
+}
+
+/// Everything the tick loops share.
+struct Rt<'a> {
+    cfg: &'a LaunchConfig,
+    iox: &'a iceoryx2::config::Config,
+    ports: &'a Ports,
+    agents: Vec<AgentState>,
+    stats: Stats,
+    faults: Faults,
+    events: &'a mut EventWriter,
+    live: Liveness,
+    last_status: Instant,
+}
+
+fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
+    check_launch(cfg)?;
+    let sc = &cfg.scenario;
+    let n = sc.n_followers();
+    let mode = cfg.mode;
+    let setup_started = Instant::now();
+
+    let iox = cfg.run.iox_config()?;
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(PLANT_NODE).map_err(|e| port_err("node name", e))?)
+        .config(&iox)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| port_err("node", e))?;
+    let names = ServiceNames::new(&cfg.run.run_id, n);
+    let ports = open_ports(&node, &names, n, mode)?;
+
+    let (mut plant, mut recorder) = open_outputs(cfg)?;
+    let mut live = Liveness::new(cfg);
+    let (ready, early_stop) = wait_for_agents(&ports, sc, &mut live)?;
+
+    let mut rt = Rt {
+        cfg,
+        iox: &iox,
+        ports: &ports,
+        agents: new_agents(&ready),
+        stats: Stats::new(n)?,
+        faults: Faults::new(sc),
+        events,
+        live,
+        last_status: Instant::now(),
+    };
+
+    let mut stop_cause = early_stop;
+    let mut ticks_done = 0u64;
+    let mut rejected = 0u64;
+    let loop_started = Instant::now();
+    if stop_cause.is_none() {
+        rt.events.send(&Event::Ready {
+            wiring: wiring(&iox),
+            setup_ms: setup_started.elapsed().as_secs_f64() * 1e3,
+        });
+        let r = match mode {
+            Mode::Lockstep => loops::lockstep(&mut rt, &mut plant, &mut recorder)?,
+            Mode::Realtime => loops::realtime(&mut rt, &mut plant, &mut recorder)?,
+        };
+        ticks_done = r.0;
+        stop_cause = r.1;
+        rejected = r.2;
+    }
+    let loop_wall_s = loop_started.elapsed().as_secs_f64();
+
+    shut_down(rt, recorder, ticks_done, stop_cause, rejected, loop_wall_s)?;
+    drop(ports);
+    drop(node);
+    Ok(())
+}
+
+/// The launch configuration is the plant's and the scenario fits the
+/// runtime's fixed-capacity messages.
+fn check_launch(cfg: &LaunchConfig) -> Result<()> {
+    if cfg.role != Role::Plant {
+        bail!("launched as {:?}, expected the plant role", cfg.role);
+    }
+    let sc = &cfg.scenario;
+    let n = sc.n_followers();
+    if n == 0 || n > MAX_FOLLOWERS {
+        bail!("{n} followers: the runtime supports 1..={MAX_FOLLOWERS}");
+    }
+    if sc.obstacles.len() > MAX_OBSTACLES {
+        bail!(
+            "{} obstacles: the runtime supports at most {MAX_OBSTACLES}",
+            sc.obstacles.len()
+        );
+    }
+    Ok(())
+}
+
+/// The initial plant and where its recorded ticks go (`trajectory.csv` in
+/// the output directory).
+fn open_outputs(cfg: &LaunchConfig) -> Result<(Plant, RecordSink)> {
+    let sc = &cfg.scenario;
+    std::fs::create_dir_all(&cfg.out_dir)
+        .with_context(|| format!("creating {}", cfg.out_dir.display()))?;
+    let csv_path = cfg.out_dir.join("trajectory.csv");
+    let csv =
+        File::create(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
+    let recorder = Recorder::new(sc, BufWriter::with_capacity(1 << 20, csv))
+        .context("starting the recorder")?;
+    let plant = Plant::new(sc);
+    let recorder = match cfg.mode {
+        Mode::Lockstep => RecordSink::Inline(Box::new(recorder)),
+        Mode::Realtime => RecordSink::thread(recorder, plant.clone())?,
+    };
+    Ok((plant, recorder))
+}
+
+/// Wait until every agent is connected: READY on the status service and
+/// every world, leader and command service wired. Returns the READY
+/// statuses, or the stop cause if the run was stopped meanwhile.
+fn wait_for_agents(
+    ports: &Ports,
+    sc: &scenario::Scenario,
+    live: &mut Liveness,
+) -> Result<(Vec<Option<StatusMsg>>, Option<StopCause>)> {
+    let n = sc.n_followers();
+    let leader_subs = (0..n).filter(|&i| sc.graph.has_leader_edge(i)).count();
+    let mut ready: Vec<Option<StatusMsg>> = vec![None; n];
+    let setup_timeout = Duration::from_secs(30) + Duration::from_millis(250 * n as u64);
+    let mut backoff = Backoff::new(WaitPolicy::SETUP);
+    let early_stop: Option<StopCause> = loop {
+        while let Some(s) = ports
+            .status
+            .receive()
+            .map_err(|e| port_err("status receive", e))?
+        {
+            let a = s.agent as usize;
+            if s.kind == status::READY && a < n {
+                ready[a] = Some(*s);
+            }
+        }
+        for c in &ports.commands {
+            // Connects the subscriber to the agent's publisher (and drops nothing:
+            // no command exists before tick 0).
+            let _ = c.has_samples();
+        }
+        let agents_ready = ready.iter().all(Option::is_some);
+        let wired = ports.world_svc.dynamic_config().number_of_subscribers() >= n
+            && ports.leader_svc.dynamic_config().number_of_subscribers() >= leader_subs
+            && ports
+                .command_svcs
+                .iter()
+                .all(|s| s.dynamic_config().number_of_publishers() >= 1);
+        if agents_ready && wired {
+            break None;
+        }
+        if let Err(c) = live.check() {
+            break Some(c);
+        }
+        if backoff.elapsed() > setup_timeout {
+            let missing: Vec<usize> = (0..n).filter(|&i| ready[i].is_none()).collect();
+            bail!(
+                "agents not connected after {:.0} s (not ready: {missing:?}; world subscribers {}/{n})",
+                setup_timeout.as_secs_f64(),
+                ports.world_svc.dynamic_config().number_of_subscribers()
+            );
+        }
+        backoff.idle_sleep();
+    };
+    Ok((ready, early_stop))
+}
+
+/// The agents as they connected (pids from their READY statuses).
+fn new_agents(ready: &[Option<StatusMsg>]) -> Vec<AgentState> {
+    ready
+        .iter()
+        .map(|r| AgentState {
+            pid: r.map(|s| s.pid).unwrap_or(0),
+            dead: false,
+            stalled: false,
+            ooo: false,
+            restarting: None,
+            latest: None,
+            tick_msg: None,
+            last_seen: Instant::now(),
+            cpu: 0,
+        })
+        .collect()
+}
+
+impl Stats {
+    fn new(n: usize) -> Result<Self> {
+        Ok(Stats {
+            latency_ns: Histogram::new_with_bounds(1, 60_000_000_000, 3)
+                .map_err(|e| anyhow::anyhow!("histogram: {e}"))?,
+            missed_ticks: 0,
+            missed_per_agent: vec![0; n],
+            overruns: 0,
+            max_lateness: Duration::ZERO,
+            dead: Vec::new(),
+            out_of_order: 0,
+        })
+    }
+}
+
+/// Shut down: tell the agents, then finish the files and send the final
+/// report ([`PlantDone`]).
+fn shut_down(
+    rt: Rt<'_>,
+    recorder: RecordSink,
+    ticks_done: u64,
+    stop_cause: Option<StopCause>,
+    rejected: u64,
+    loop_wall_s: f64,
+) -> Result<()> {
+    let total = rt.cfg.scenario.ticks();
+    let ports = rt.ports;
+    let stop = ControlMsg {
+        kind: control::STOP,
+        _reserved: 0,
+        tick: ticks_done,
+    };
+    let _ = ports.control.send_copy(stop);
+    if let Some(w) = &ports.wake {
+        let _ = w.notify();
+    }
+    // A stalled agent must be able to see the stop.
+    for a in &rt.agents {
+        if a.stalled && !a.dead {
+            child::send_signal(a.pid, libc::SIGCONT);
+        }
+    }
+    let metrics = recorder.finish()?;
+    let Rt {
+        stats,
+        faults,
+        events,
+        ..
+    } = rt;
+    events.send(&Event::Progress {
+        tick: ticks_done,
+        total,
+    });
+    events.send(&Event::Done(Box::new(PlantDone {
+        metrics,
+        ticks_done,
+        completed: ticks_done == total && stop_cause.is_none(),
+        stop_cause: stop_cause
+            .map(|c| c.as_str())
+            .unwrap_or("completed")
+            .to_string(),
+        latency_us: percentiles_us(&stats.latency_ns),
+        missed_ticks: stats.missed_ticks,
+        missed_per_agent: stats.missed_per_agent,
+        overruns: stats.overruns,
+        max_lateness_us: stats.max_lateness.as_secs_f64() * 1e6,
+        dead_agents: stats.dead,
+        loop_wall_s,
+        faults: faults.log.finish(),
+        notes: faults.notes,
+        rejected_commands: rejected,
+        out_of_order_commands: stats.out_of_order,
+    })));
+    Ok(())
+}
+
+impl Rt<'_> {
+    fn lockstep(&self) -> bool {
+        self.cfg.mode == Mode::Lockstep
+    }
+
+    fn t_of(&self, k: u64) -> f64 {
+        k as f64 * self.cfg.scenario.dt
+    }
+}
