@@ -98,15 +98,6 @@ impl Tracks {
         }
     }
 
-    /// Whether agent `i`'s command for `tick` is in (false for a tick not
-    /// open).
-    pub fn answered(&self, tick: u64, i: usize) -> bool {
-        self.open
-            .iter()
-            .find(|o| o.tick == tick)
-            .is_some_and(|o| o.got.get(i).copied().unwrap_or(false))
-    }
-
     /// Commands of `tick` still outstanding.
     pub fn outstanding(&self, tick: u64) -> usize {
         self.open

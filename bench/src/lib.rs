@@ -1,45 +1,42 @@
 //! `orchestrator bench`: communication cost of the tick protocol, measured
-//! side by side for iceoryx2, Unix domain sockets and in-process threads.
+//! side by side for iceoryx2 (the runtime itself), Unix domain sockets and
+//! in-process threads.
 //!
-//! Every measurement runs the runtime's tick protocol (docs/ARCHITECTURE.md,
-//! "One tick, step by step") with the runtime's message types from `ipc_types` — the world
-//! ([`ipc_types::WorldMsg`], its full fixed size), the leader (to agents 0
-//! and 1 only), one estimate per agent read by its ring neighbours, one
-//! command per agent — but a trivial agent (u = −(p − χ − offset) − (v − ς)),
-//! so that transports are compared, not the controller:
+//! The `iceoryx2` row is the runtime's own plant and agent loops (a real
+//! multi-process run, [`iox`]) with a trivial law plugged into the agents
+//! (`control::trivial::Trivial`), so it measures what users run, minus the
+//! controller's cost. The baselines run the same protocol with the same
+//! message types over other transports (their own loops: the transport is
+//! what differs) — the world ([`ipc_types::WorldMsg`]), the leader (to
+//! agents 0 and 1 only), one estimate per agent read by its ring
+//! neighbours, one command per agent, a trivial agent:
 //!
 //! | transport | processes | waits |
 //! | --- | --- | --- |
-//! | `iceoryx2` | 1 plant + n agents (`orchestrator bench-node`) | the runtime's: `sched_yield` polling for a bounded time, then short naps (`runtime::wait`) |
-//! | `iceoryx2-event` | same | every wait blocks on an iceoryx2 listener; worlds and commands are followed by `notify` |
-//! | `uds` | same | blocking `recv`/`ppoll` on `SOCK_SEQPACKET` socket pairs, the same bytes |
+//! | `iceoryx2` | 1 `plant` + n `agent` processes, as `orchestrator up` | the runtime's: `sched_yield` polling for a bounded time, then short naps (`runtime::wait`) |
+//! | `uds` | 1 plant + n agents (`orchestrator bench-node`) | blocking `recv`/`ppoll` on `SOCK_SEQPACKET` socket pairs, the same bytes |
 //! | `in-process` | threads of this process | crossbeam channels (blocking `recv`) |
 //!
-//! Figures per (transport, mode, swarm size), as hdrhistogram percentiles in µs:
+//! Figures per (transport, mode, swarm size), as percentiles in µs:
 //! - round trip: the plant publishes world k → the last command of tick k
 //!   is received (CLOCK_MONOTONIC, measured by the plant alone);
-//! - link: a neighbour's estimate published (sender's CLOCK_MONOTONIC stamp
-//!   in the bench-only [`proto::TimedEstimate`]) → taken in by the receiving
-//!   agent at the start of its next tick (where the runtime reads it);
-//! - compute: the trivial controller step.
+//! - link: a neighbour's estimate published (sender's CLOCK_MONOTONIC
+//!   stamp) → taken in by the receiving agent at the start of the tick that
+//!   uses it;
+//! - compute: the agent's step (the runtime: inputs in → estimate sent; the
+//!   baselines: the trivial law alone).
 //!
 //! Lockstep runs as fast as the machine allows; realtime ticks at 1 kHz on
 //! the wall clock and counts ticks whose commands missed the next deadline.
-//! Warm-up ticks are excluded. Each iceoryx2 measurement has its own
-//! prefix/root ([`ipc_types::RunIds`]), removed afterwards and checked.
+//! The baselines exclude warm-up ticks (`SAFESWARM_BENCH_WARMUP`, 1000); the
+//! runtime's figures include every tick. Each process measurement has its
+//! own iceoryx2 prefix/root, removed afterwards.
 //!
 //! The CLI sets modes, transports, repeat, realtime ticks and pinning
 //! (`orchestrator bench --help`); `--pin blocks` (default) puts the plant on
 //! CPU 0 and the agents in contiguous blocks (ring neighbours side by side,
 //! as many processes per CPU as `--pin spread`, which alternates them), for
-//! every transport alike. Measured here at 16 agents, iceoryx2 lockstep p50:
-//! blocks 38.5 µs, spread 43 µs (most estimate links stay on one core). Two
-//! settings are environment variables only (read by [`run`] and
-//! [`BenchExtras::from_env`]): `SAFESWARM_BENCH_WARMUP` (1000 ticks) and
-//! `SAFESWARM_BENCH_IN_PLACE` (default `1`: iceoryx2 agents read the world in
-//! place from the held sample, as `runtime::agent` does; `0`: copy it out
-//! first). The plant writes only the used entries of
-//! the world ([`ipc_types::services::WorldPublisher`], as `runtime::plant`).
+//! every transport alike (the runtime's `Placement`).
 
 mod common;
 mod inproc;
@@ -57,6 +54,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use hdrhistogram::Histogram;
+use orchestrator::multiproc::Placement;
 use serde::Serialize;
 
 pub use proto::{BenchMode, Transport};
@@ -103,31 +101,20 @@ impl Pin {
         }
     }
 
+    /// The runtime's placement this stands for.
+    pub fn placement(self) -> Placement {
+        match self {
+            Pin::None => Placement::Free,
+            Pin::Spread => Placement::Spread,
+            Pin::Blocks => Placement::Blocks,
+            Pin::One => Placement::One,
+        }
+    }
+
     /// The CPU of process `slot` (0 = the plant, 1 + i = agent i) of a
     /// measurement with `n` agents on a machine with `cpus` CPUs.
     pub fn cpu(self, slot: usize, n: usize, cpus: usize) -> Option<usize> {
-        let cpus = cpus.max(1);
-        match self {
-            Pin::None => None,
-            Pin::One => Some(0),
-            Pin::Spread => Some(slot % cpus),
-            Pin::Blocks => {
-                if slot == 0 {
-                    return Some(0);
-                }
-                // Spread's count per CPU (the plant is one of CPU 0's).
-                let count = |c: usize| (0..=n).filter(|s| s % cpus == c).count();
-                let mut first = 0; // first agent of the CPU being filled
-                for c in (1..cpus).chain(std::iter::once(0)) {
-                    let take = if c == 0 { count(0) - 1 } else { count(c) };
-                    if slot - 1 < first + take {
-                        return Some(c);
-                    }
-                    first += take;
-                }
-                Some(0)
-            }
-        }
+        self.placement().cpu(slot, n, cpus)
     }
 }
 
@@ -144,9 +131,6 @@ pub struct BenchExtras {
     /// Leading ticks excluded: min(this, ticks / 5).
     pub warmup: u64,
     pub pin: Pin,
-    /// iceoryx2 agents read the world in place (zero-copy) instead of
-    /// copying it out of shared memory as `runtime::agent` does.
-    pub iox_in_place: bool,
 }
 
 impl Default for BenchExtras {
@@ -158,7 +142,6 @@ impl Default for BenchExtras {
             realtime_ticks: 5000,
             warmup: 1000,
             pin: Pin::Blocks,
-            iox_in_place: true,
         }
     }
 }
@@ -183,7 +166,7 @@ impl BenchExtras {
                 .split(',')
                 .map(|s| {
                     Transport::parse(s).with_context(|| {
-                        format!("SAFESWARM_BENCH_TRANSPORTS: {s:?} is not one of iceoryx2, iceoryx2-event, uds, in-process")
+                        format!("SAFESWARM_BENCH_TRANSPORTS: {s:?} is not one of iceoryx2, uds, in-process")
                     })
                 })
                 .collect::<Result<_>>()?;
@@ -201,9 +184,6 @@ impl BenchExtras {
         }
         if let Some(v) = var("SAFESWARM_BENCH_WARMUP") {
             x.warmup = num("SAFESWARM_BENCH_WARMUP", v)?;
-        }
-        if let Some(v) = var("SAFESWARM_BENCH_IN_PLACE") {
-            x.iox_in_place = matches!(v.trim(), "1" | "true" | "yes");
         }
         if let Some(v) = var("SAFESWARM_BENCH_PIN") {
             x.pin = Pin::parse(&v)
@@ -346,7 +326,6 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
                     ticks,
                     warmup,
                     pin: x.pin,
-                    iox_in_place: x.iox_in_place,
                     interrupted: &interrupted,
                 });
                 done += 1;
@@ -434,7 +413,12 @@ mod tests {
 
     #[test]
     fn blocks_keeps_spread_counts_and_puts_neighbours_together() {
-        for (n, cpus) in [(1, 2), (4, 2), (16, 2), (32, 2), (5, 3), (16, 4), (3, 1)] {
+        // On one CPU nothing is pinned (the runtime's rule).
+        assert_eq!(
+            (Pin::Blocks.cpu(1, 3, 1), Pin::Spread.cpu(1, 3, 1)),
+            (None, None)
+        );
+        for (n, cpus) in [(1, 2), (4, 2), (16, 2), (32, 2), (64, 2), (5, 3), (16, 4)] {
             let per_cpu = |pin: Pin| {
                 let mut c = vec![0; cpus];
                 for slot in 0..=n {
@@ -509,10 +493,8 @@ mod tests {
 
     #[test]
     fn extras_parse_from_strings() {
-        assert_eq!(
-            Transport::parse("iceoryx2-event"),
-            Some(Transport::Iceoryx2Event)
-        );
+        assert_eq!(Transport::parse("iceoryx2"), Some(Transport::Iceoryx2));
+        assert_eq!(Transport::parse("iceoryx2-event"), None);
         assert_eq!(Transport::parse(" uds"), Some(Transport::Uds));
         assert_eq!(Transport::parse("tcp"), None);
         assert_eq!(BenchMode::parse("realtime"), Some(BenchMode::Realtime));

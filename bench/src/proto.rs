@@ -13,12 +13,9 @@ use serde::{Deserialize, Serialize};
 /// How the processes talk.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Transport {
-    /// iceoryx2 pub-sub with the runtime's waiting strategy
-    /// ([`runtime::wait`]: bounded `sched_yield` polling, then short naps).
+    /// The runtime itself (`plant` and `agent` processes over iceoryx2 with
+    /// the runtime's waiting strategy), agents running the trivial law.
     Iceoryx2,
-    /// iceoryx2 pub-sub, every wait blocks on an iceoryx2 event
-    /// (`Listener::timed_wait`), every message is followed by a `notify`.
-    Iceoryx2Event,
     /// Unix domain `SOCK_SEQPACKET` socket pairs between the same processes,
     /// blocking reads.
     Uds,
@@ -27,17 +24,11 @@ pub enum Transport {
 }
 
 impl Transport {
-    pub const ALL: [Transport; 4] = [
-        Transport::Iceoryx2,
-        Transport::Iceoryx2Event,
-        Transport::Uds,
-        Transport::InProcess,
-    ];
+    pub const ALL: [Transport; 3] = [Transport::Iceoryx2, Transport::Uds, Transport::InProcess];
     /// The label in bench.json.
     pub fn label(self) -> &'static str {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
-            Transport::Iceoryx2Event => "iceoryx2-event",
             Transport::Uds => "uds",
             Transport::InProcess => "in-process",
         }
@@ -107,9 +98,6 @@ pub struct NodeConfig {
     pub uds: Option<UdsFds>,
     /// Pin the process to this CPU.
     pub cpu: Option<usize>,
-    /// iceoryx2 agents read the world in place from the sample instead of
-    /// copying it out (the runtime copies).
-    pub iox_in_place: bool,
 }
 
 /// Length-prefixed bincode frame.
@@ -259,6 +247,8 @@ pub fn trivial_agent(
         world_tick: world.tick as u32,
         chi,
         zeta,
+        // The baselines stamp the send in their `TimedEstimate` wrapper.
+        sent_ns: 0,
     };
     let cmd = CommandMsg {
         tick: world.tick,
@@ -368,7 +358,6 @@ mod tests {
                 edges: vec![(2, 7)],
             }),
             cpu: None,
-            iox_in_place: false,
         };
         let mut buf = Vec::new();
         write_config(&mut buf, &cfg).unwrap();

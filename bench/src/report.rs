@@ -197,7 +197,6 @@ impl Document {
                     "delivered_bytes": delivered,
                     "written_bytes": {
                         "iceoryx2": w + l + n * c + n * e,
-                        "iceoryx2-event": w + l + n * c + n * e,
                         "uds": delivered,
                         "in-process": w + leaders * l + n * c + links * e,
                     },
@@ -357,7 +356,6 @@ use orchestrator::figures::register_font;
 fn colour(t: Transport) -> RGBColor {
     match t {
         Transport::Iceoryx2 => RGBColor(0, 114, 189),
-        Transport::Iceoryx2Event => RGBColor(77, 190, 238),
         Transport::Uds => RGBColor(217, 83, 25),
         Transport::InProcess => RGBColor(119, 172, 48),
     }

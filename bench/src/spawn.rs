@@ -30,7 +30,6 @@ pub struct Measure<'a> {
     pub ticks: u64,
     pub warmup: u64,
     pub pin: Pin,
-    pub iox_in_place: bool,
     pub interrupted: &'a AtomicBool,
 }
 
@@ -76,6 +75,14 @@ pub fn measure(m: &Measure) -> BenchResult {
         round_trip_p50_us_runs: vec![],
         leftover_files: vec![],
     };
+    if m.transport == Transport::Iceoryx2 {
+        match iox::measure(m, &mut r) {
+            Ok(()) if r.round_trip_us.is_some() => r.status = "ok",
+            Ok(()) => r.error = Some("no round trip was recorded".into()),
+            Err(e) => r.error = Some(format!("{e:#}")),
+        }
+        return r;
+    }
     let out = match m.transport {
         Transport::InProcess => {
             let cpus: Vec<Option<usize>> = (0..=m.n).map(|s| cpu_for(m.pin, s, m.n)).collect();
@@ -260,7 +267,6 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         plant_pid: 0,
         uds: None,
         cpu: cpu_for(m.pin, 0, m.n),
-        iox_in_place: m.iox_in_place,
     };
     let mut nodes: Vec<Node> = Vec::with_capacity(n + 1);
     let plant_fds: Vec<i32> = plant_ends.iter().map(|f| f.as_raw_fd()).collect();
@@ -369,10 +375,7 @@ pub fn node_main() -> Result<()> {
         runtime::child::realtime_scheduling(Some(RT_PRIORITY));
     }
     let report = match (cfg.role, cfg.transport) {
-        (NodeRole::Plant, Transport::Iceoryx2 | Transport::Iceoryx2Event) => iox::plant(&cfg)?,
-        (NodeRole::Agent(i), Transport::Iceoryx2 | Transport::Iceoryx2Event) => {
-            iox::agent(&cfg, i as usize)?
-        }
+        (_, Transport::Iceoryx2) => bail!("the iceoryx2 row runs the runtime, not bench-node"),
         (NodeRole::Plant, Transport::Uds) => uds::plant(&cfg)?,
         (NodeRole::Agent(i), Transport::Uds) => uds::agent(&cfg, i as usize)?,
         (_, Transport::InProcess) => bail!("the in-process baseline has no bench-node"),

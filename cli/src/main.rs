@@ -152,7 +152,7 @@ struct UpArgs {
 #[derive(Args)]
 struct BenchArgs {
     /// Swarm sizes, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32,64")]
     agents: Vec<usize>,
     /// Ticks per measurement.
     #[arg(long, default_value_t = 20_000)]
@@ -163,12 +163,8 @@ struct BenchArgs {
     /// Modes, comma separated (lockstep, realtime).
     #[arg(long, value_delimiter = ',', default_value = "lockstep,realtime")]
     modes: Vec<String>,
-    /// Transports, comma separated (iceoryx2, iceoryx2-event, uds, in-process).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "iceoryx2,iceoryx2-event,uds,in-process"
-    )]
+    /// Transports, comma separated (iceoryx2, uds, in-process).
+    #[arg(long, value_delimiter = ',', default_value = "iceoryx2,uds,in-process")]
     transports: Vec<String>,
     /// Measurements per point; the one with the median round-trip p50 is
     /// reported (default 1; with --scenario: pairs of runs, default 3).
@@ -415,9 +411,8 @@ fn bench_extras(a: &BenchArgs) -> Result<bench::BenchExtras> {
         .transports
         .iter()
         .map(|t| {
-            Transport::parse(t).with_context(|| {
-                format!("--transports: {t:?} is not iceoryx2, iceoryx2-event, uds or in-process")
-            })
+            Transport::parse(t)
+                .with_context(|| format!("--transports: {t:?} is not iceoryx2, uds or in-process"))
         })
         .collect::<Result<_>>()?;
     extras.repeat = a.repeat.unwrap_or(1).clamp(1, 99);

@@ -111,15 +111,12 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     assert_eq!(per_tick.len(), 2);
 
     let results = doc["results"].as_array().expect("results");
-    // 2 sizes x 1 mode x 4 transports.
-    assert_eq!(results.len(), 8, "{results:#?}");
+    // 2 sizes x 1 mode x 3 transports.
+    assert_eq!(results.len(), 6, "{results:#?}");
     let mut seen = std::collections::BTreeSet::new();
     for r in results {
         let t = r["transport"].as_str().expect("transport");
-        assert!(
-            ["iceoryx2", "iceoryx2-event", "uds", "in-process"].contains(&t),
-            "{t}"
-        );
+        assert!(["iceoryx2", "uds", "in-process"].contains(&t), "{t}");
         assert_eq!(r["mode"], "lockstep");
         let n = r["agents"].as_u64().expect("agents");
         assert!(n == 1 || n == 2);
@@ -138,7 +135,7 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
         assert_eq!(r["leftover_files"].as_array().map(|v| v.len()), Some(0));
         seen.insert((t.to_string(), n));
     }
-    assert_eq!(seen.len(), 8, "every (transport, size) once");
+    assert_eq!(seen.len(), 6, "every (transport, size) once");
 
     let md = std::fs::read_to_string(out.path().join("bench.md")).expect("bench.md");
     assert!(md.contains("| iceoryx2 | lockstep | 2 |"), "{md}");

@@ -14,7 +14,8 @@
 //! - [`ecbf`]: (32)–(42) for moving spheres, Theorem 2 pole rule;
 //! - [`qp`]: the safety QP (43) with clarabel, fast path and slack fallback;
 //! - [`sensing`]: sensing-radius filters;
-//! - [`fixtures`]: the paper's Section 5 scenario built in code.
+//! - [`fixtures`]: the paper's Section 5 scenario built in code;
+//! - [`trivial`]: a stand-in law for measuring the runtime alone.
 //!
 //! # One tick ([`Controller::step`])
 //!
@@ -48,6 +49,7 @@ pub mod sig;
 mod tests;
 #[cfg(test)]
 mod testsupport;
+pub mod trivial;
 
 use scenario::{ControlGains, ObserverInit, Safety, Scenario};
 pub use state::{AgentOutput, FollowerState, LeaderState, ObstacleState, QpReport, QpStatus, V3};

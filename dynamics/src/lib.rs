@@ -1,7 +1,7 @@
 //! The simulated world: quadrotor outer-loop dynamics (3) with damping and
 //! disturbance, the virtual leader and the obstacles. Pure library code: no
 //! IPC, no files, no threads (the compiler keeps it so: this crate depends
-//! on `scenario`, `state` and `nalgebra` only).
+//! on `scenario` and `state` only).
 //!
 //! Modules:
 //! - [`dynamics`]: eq. (3) and its RK4 integrator (zero-order hold on u);

@@ -222,10 +222,14 @@ pub enum AgentEvent {
         agent: usize,
         ticks: u64,
         links: Vec<LinkStaleness>,
-        /// Controller step wall time, µs.
+        /// Step wall time (inputs taken in → estimate sent), µs.
         step_us: Percentiles,
         /// Plant publishes the world → this agent has received it, µs.
         world_delay_us: Percentiles,
+        /// A neighbour's estimate sent → taken in by this agent at the start
+        /// of the tick that uses it, µs (every link into this agent).
+        #[serde(default)]
+        link_us: Percentiles,
         /// What the inbox accepted and rejected.
         #[serde(default)]
         inbox: InboxCounts,

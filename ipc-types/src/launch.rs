@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::IpcError;
 
 /// Version of the launch/message protocol; a child refuses a different one.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Directory under which every run gets its own iceoryx2 root.
 pub const IOX_ROOT_BASE: &str = "/tmp/safeswarm-iox2";
@@ -203,6 +203,17 @@ pub enum Role {
     Agent(u32),
 }
 
+/// The control law an agent process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum LawChoice {
+    /// The paper's controller (`control::Controller`).
+    #[default]
+    Paper,
+    /// The bench's stand-in (`control::trivial::Trivial`): the runtime's
+    /// loops measured without the controller's cost.
+    Trivial,
+}
+
 /// Everything a child process needs, sent by the orchestrator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LaunchConfig {
@@ -229,6 +240,8 @@ pub struct LaunchConfig {
     /// at the plant's current tick, with a fresh controller and inbox, and
     /// does not wait for neighbours that may be dead.
     pub restart: bool,
+    /// Agents: the control law to run.
+    pub law: LawChoice,
 }
 
 impl LaunchConfig {

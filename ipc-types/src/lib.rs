@@ -12,7 +12,7 @@ pub mod messages;
 pub mod services;
 
 pub use events::*;
-pub use launch::{LaunchConfig, Role, RunIds, PROTOCOL_VERSION};
+pub use launch::{LaunchConfig, LawChoice, Role, RunIds, PROTOCOL_VERSION};
 pub use messages::*;
 pub use services::ServiceNames;
 

@@ -145,7 +145,7 @@ impl LeaderReader {
 /// `<run>/estimate/<agent>`, read by its graph neighbours at tick `tick + 1`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("safeswarm::EstimateMsg.v1")]
+#[type_name("safeswarm::EstimateMsg.v2")]
 pub struct EstimateMsg {
     /// The tick the sender claims (a corrupt sender may lie: `out_of_order`).
     pub tick: u64,
@@ -156,6 +156,9 @@ pub struct EstimateMsg {
     pub world_tick: u32,
     pub chi: [f64; 3],
     pub zeta: [f64; 3],
+    /// CLOCK_MONOTONIC (ns) when the sender published it (diagnostics: the
+    /// receiver's link time).
+    pub sent_ns: u64,
 }
 
 impl EstimateMsg {

@@ -74,6 +74,8 @@ pub struct MultiOptions {
     /// Realtime mode: SCHED_FIFO priority of the plant and the agents
     /// (default 10; `None` = normal scheduling). Ignored in lockstep.
     pub rt_priority: Option<i32>,
+    /// The agents' control law (the paper's; the bench's trivial one).
+    pub law: ipc_types::LawChoice,
 }
 
 impl MultiOptions {
@@ -88,6 +90,7 @@ impl MultiOptions {
                 .ok()
                 .and_then(|v| Placement::parse(&v)),
             rt_priority: Some(10),
+            law: ipc_types::LawChoice::Paper,
         }
     }
 }
@@ -151,6 +154,8 @@ pub struct MultiOutcome {
     pub dead_agents: Vec<DeadAgent>,
     /// Controller step time per agent, µs (sorted by agent).
     pub agent_step_us: Vec<Percentiles>,
+    /// Per agent: estimate links into it (sent → taken in).
+    pub agent_link_us: Vec<Percentiles>,
     /// Per agent: plant publishes the world → the agent has it, µs.
     pub agent_world_delay_us: Vec<Percentiles>,
     /// CPU use per process.
@@ -211,6 +216,7 @@ impl MultiOutcome {
         m.insert("iceoryx2_services".into(), v(to_value(&self.wiring)));
         m.insert("dead_agents".into(), v(to_value(&self.dead_agents)));
         m.insert("agent_step_us".into(), v(to_value(&self.agent_step_us)));
+        m.insert("agent_link_us".into(), v(to_value(&self.agent_link_us)));
         m.insert(
             "agent_world_delay_us".into(),
             v(to_value(&self.agent_world_delay_us)),
@@ -326,17 +332,23 @@ pub enum Placement {
     Free,
     /// Plant on CPU 0, agent i on CPU (i + 1) mod cpus.
     Spread,
+    /// As many processes per CPU as `Spread`, but graph neighbours in
+    /// index order side by side: agents 0, 1, … fill CPU 1, then CPU 2, …,
+    /// then CPU 0 (with the plant), so that most estimate links of a ring
+    /// or grid stay on one core.
+    Blocks,
     /// Every process on CPU 0.
     One,
 }
 
 impl Placement {
-    pub const NAMES: &'static str = "free, spread or one";
+    pub const NAMES: &'static str = "free, spread, blocks or one";
 
     pub fn parse(s: &str) -> Option<Self> {
         match s.trim() {
             "free" | "0" | "false" | "no" => Some(Placement::Free),
             "spread" | "1" | "true" | "yes" => Some(Placement::Spread),
+            "blocks" => Some(Placement::Blocks),
             "one" => Some(Placement::One),
             _ => None,
         }
@@ -346,6 +358,7 @@ impl Placement {
         match self {
             Placement::Free => "free",
             Placement::Spread => "spread",
+            Placement::Blocks => "blocks",
             Placement::One => "one",
         }
     }
@@ -361,13 +374,28 @@ impl Placement {
         }
     }
 
-    /// The CPU of process `slot` (0 = the plant, 1 + i = agent i).
-    pub fn cpu(self, slot: usize, n_cpus: usize) -> Option<usize> {
+    /// The CPU of process `slot` (0 = the plant, 1 + i = agent i) of a run
+    /// with `n` agents on a machine with `n_cpus` CPUs.
+    pub fn cpu(self, slot: usize, n: usize, n_cpus: usize) -> Option<usize> {
         match self {
             Placement::Free => None,
             Placement::One => Some(0),
-            Placement::Spread if n_cpus <= 1 => None,
+            Placement::Spread | Placement::Blocks if n_cpus <= 1 => None,
             Placement::Spread => Some(slot % n_cpus),
+            Placement::Blocks if slot == 0 => Some(0),
+            Placement::Blocks => {
+                // Spread's count per CPU (the plant is one of CPU 0's).
+                let count = |c: usize| (0..=n).filter(|s| s % n_cpus == c).count();
+                let mut first = 0; // first agent of the CPU being filled
+                for c in (1..n_cpus).chain(std::iter::once(0)) {
+                    let take = if c == 0 { count(0) - 1 } else { count(c) };
+                    if slot - 1 < first + take {
+                        return Some(c);
+                    }
+                    first += take;
+                }
+                Some(0)
+            }
         }
     }
 }
@@ -441,11 +469,14 @@ mod tests {
 
     #[test]
     fn cpu_placement() {
-        assert_eq!(Placement::Spread.cpu(0, 1), None);
-        assert_eq!(Placement::Spread.cpu(0, 2), Some(0));
-        assert_eq!(Placement::Spread.cpu(3, 2), Some(1));
-        assert_eq!(Placement::One.cpu(3, 2), Some(0));
-        assert_eq!(Placement::Free.cpu(3, 2), None);
+        assert_eq!(Placement::Spread.cpu(0, 4, 1), None);
+        assert_eq!(Placement::Spread.cpu(0, 4, 2), Some(0));
+        assert_eq!(Placement::Spread.cpu(3, 4, 2), Some(1));
+        assert_eq!(Placement::One.cpu(3, 4, 2), Some(0));
+        assert_eq!(Placement::Free.cpu(3, 4, 2), None);
+        // 4 agents on 2 CPUs: agents 0, 1 on CPU 1, agents 2, 3 with the plant.
+        let blocks: Vec<_> = (0..5).map(|s| Placement::Blocks.cpu(s, 4, 2)).collect();
+        assert_eq!(blocks, [Some(0), Some(1), Some(1), Some(0), Some(0)]);
         assert_eq!(Placement::parse("1"), Some(Placement::Spread));
         assert_eq!(Placement::parse(" one"), Some(Placement::One));
         assert_eq!(Placement::parse("all"), None);

@@ -241,11 +241,10 @@ impl Inbox {
 
     /// Age in ticks of the newest usable estimate of each neighbour at
     /// `now` (None: nothing usable yet); same order as [`Inbox::neighbours`].
-    pub fn ages(&self, now: u64) -> Vec<Option<u64>> {
+    pub fn ages(&self, now: u64) -> impl Iterator<Item = Option<u64>> + '_ {
         self.latest
             .iter()
-            .map(|s| s.map(|s| now.saturating_sub(s.sent)))
-            .collect()
+            .map(move |s| s.map(|s| now.saturating_sub(s.sent)))
     }
 
     /// Forget everything (a restarted agent starts with an empty inbox).

@@ -2,5 +2,5 @@
 //! (`runtime::agent`). Started by `orchestrator up`.
 
 fn main() -> std::process::ExitCode {
-    runtime::agent::main(control::Controller::new)
+    runtime::agent::main()
 }

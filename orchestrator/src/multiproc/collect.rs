@@ -26,6 +26,7 @@ pub(super) struct Collected {
     pub connections: Vec<Option<AgentConnections>>,
     pub links: Vec<Vec<LinkStaleness>>,
     pub step_us: Vec<Percentiles>,
+    pub link_us: Vec<Percentiles>,
     pub world_delay_us: Vec<Percentiles>,
     pub errors: Vec<String>,
 }
@@ -47,6 +48,7 @@ impl Collected {
             connections: vec![None; n],
             links: vec![Vec::new(); n],
             step_us: vec![Percentiles::default(); n],
+            link_us: vec![Percentiles::default(); n],
             world_delay_us: vec![Percentiles::default(); n],
             errors: Vec::new(),
         }
@@ -102,11 +104,13 @@ impl Collected {
                 links,
                 step_us,
                 world_delay_us,
+                link_us,
                 inbox,
                 ..
             }) if agent < n => {
                 self.links[agent] = links;
                 self.step_us[agent] = step_us;
+                self.link_us[agent] = link_us;
                 self.world_delay_us[agent] = world_delay_us;
                 self.inbox[agent] = inbox;
             }

@@ -104,9 +104,10 @@ impl<'a> Launcher<'a> {
             out_dir,
             orchestrator_pid: std::process::id(),
             plant_pid: 0,
-            cpu: placement.cpu(0, n_cpus),
+            cpu: placement.cpu(0, scenario.n_followers(), n_cpus),
             rt_priority: opts.rt_priority,
             restart: false,
+            law: opts.law,
         };
         Launcher {
             base,
@@ -144,7 +145,9 @@ impl<'a> Launcher<'a> {
         let cfg = LaunchConfig {
             role: Role::Agent(i as u32),
             plant_pid: self.plant_pid,
-            cpu: self.placement.cpu(i + 1, self.n_cpus),
+            cpu: self
+                .placement
+                .cpu(i + 1, self.base.scenario.n_followers(), self.n_cpus),
             restart,
             ..self.base.clone()
         };
@@ -413,6 +416,7 @@ impl Supervisor<'_> {
             wiring: col.wiring,
             dead_agents: d.map(|d| d.dead_agents.clone()).unwrap_or_default(),
             agent_step_us: col.step_us,
+            agent_link_us: col.link_us,
             agent_world_delay_us: col.world_delay_us,
             processes,
             setup_ms: col.setup_ms,

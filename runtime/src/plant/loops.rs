@@ -60,6 +60,23 @@ fn progress(k: u64, total: u64, events: &mut EventWriter) {
 }
 
 impl Rt<'_> {
+    /// The end of tick `k` in both modes: decide every UAV's input, record
+    /// the tick, observe the faults, integrate to tick k+1.
+    fn close_tick(
+        &mut self,
+        k: u64,
+        world: &World,
+        applied: &mut Applied,
+        plant: &mut Plant,
+        recorder: &mut RecordSink,
+    ) -> Result<()> {
+        decide(applied, k, world, &mut self.agents);
+        recorder.record(world, plant, applied)?;
+        self.end_tick(k, world, applied);
+        plant.step(&applied.inputs);
+        Ok(())
+    }
+
     /// After tick `k` is decided: fault reports and the periodic status.
     fn end_tick(&mut self, k: u64, world: &World, applied: &Applied) {
         self.faults.log.observe(world, &applied.status);
@@ -177,10 +194,7 @@ pub(super) fn lockstep(
             }
             backoff.idle_sleep();
         }
-        decide(&mut applied, k, &world, &mut rt.agents);
-        recorder.record(&world, plant, &applied)?;
-        rt.end_tick(k, &world, &applied);
-        plant.step(&applied.inputs);
+        rt.close_tick(k, &world, &mut applied, plant, recorder)?;
         progress(k + 1, total, rt.events);
     }
     Ok((total, None, applied.rejected()))
@@ -289,10 +303,7 @@ pub(super) fn realtime(
         if missed {
             rt.stats.missed_ticks += 1;
         }
-        decide(&mut applied, k, &world, &mut rt.agents);
-        recorder.record(&world, plant, &applied)?;
-        rt.end_tick(k, &world, &applied);
-        plant.step(&applied.inputs);
+        rt.close_tick(k, &world, &mut applied, plant, recorder)?;
         progress(k + 1, total, rt.events);
     }
     Ok((total, None, applied.rejected()))

@@ -1,0 +1,225 @@
+//! The agent process: one follower's controller in a multi-process run.
+//!
+//! Started by `orchestrator up` with a [`ipc_types::LaunchConfig`] on stdin.
+//! The communication graph is the wiring: the agent subscribes to the world,
+//! to the leader service only if it has a leader edge (a_i0 = 1), and to
+//! exactly its graph neighbours' estimate services; it publishes its own
+//! estimate (χ_i, ς_i) and its command.
+//!
+//! On world tick k it delivers what arrived into its follower's inbox and
+//! calls [`swarm::follower::Follower::step`], the rule the in-process
+//! reference calls too (inputs, corruption, cut-off), with the world's
+//! obstacles and, with follower avoidance, its followers. It then publishes
+//! its estimate, then its command (the plant only publishes tick k+1 after
+//! every command of tick k, so in lockstep each neighbour's tick-k estimate
+//! is already delivered when tick k+1 arrives: the run is deterministic).
+//!
+//! Faults:
+//! - scripted `corrupt` faults of this follower act inside the follower's
+//!   step;
+//! - link faults act in the follower's [`swarm::inbox::Inbox`]: the
+//!   scenario's from the start, live ones (`<run>/faults`, published by the
+//!   plant before the world of their first tick) when they arrive;
+//! - after a stall (SIGSTOP/SIGCONT) the agent takes only the newest world
+//!   and publishes nothing for the ticks it missed;
+//! - a restarted agent (`LaunchConfig::restart`) starts fresh (controller and
+//!   inbox re-initialised) at the tick the plant publishes next;
+//! - a follower without a leader edge whose every neighbour is silent says
+//!   so in the run's log ([`AgentEvent::Note`]) and keeps predicting with its
+//!   own estimate.
+
+mod ports;
+mod tick;
+
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use ::control::Law;
+use anyhow::{bail, Result};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use ipc_types::{
+    agent_node_name, AgentEvent, LaunchConfig, LawChoice, Percentiles, Role, MAX_FOLLOWERS,
+};
+use scenario::Scenario;
+
+use crate::child::{self, EventWriter, Liveness, StopCause};
+use crate::wait::{Backoff, WaitPolicy};
+use ports::{connected, newest_world, open_ports, ready_msg, stop_received, Ports, WorldSample};
+use tick::TickLoop;
+
+/// The agent process of follower `cfg.role`, computing with the law its
+/// launch configuration names (`LaunchConfig::law`: the paper's controller,
+/// or the bench's trivial one). Exit status: 0 stopped cleanly, 1 error,
+/// 2 no launch configuration, 3 the plant is gone, 4 the orchestrator is
+/// gone.
+pub fn main() -> ExitCode {
+    let (cfg, mut events) = match child::start() {
+        Ok(x) => x,
+        Err(e) => {
+            child::log("agent", &format!("cannot start: {e}"));
+            return ExitCode::from(2);
+        }
+    };
+    let index = match cfg.role {
+        Role::Agent(i) => i as usize,
+        Role::Plant => usize::MAX,
+    };
+    let result = match cfg.law {
+        LawChoice::Paper => run(&cfg, &mut events, ::control::Controller::new),
+        LawChoice::Trivial => run(&cfg, &mut events, ::control::trivial::Trivial::new),
+    };
+    match result {
+        Ok(Exit::Clean) => ExitCode::SUCCESS,
+        Ok(Exit::PlantGone) => {
+            child::log(&agent_node_name(index), "the plant is gone: exiting");
+            ExitCode::from(3)
+        }
+        Ok(Exit::OrchestratorGone) => ExitCode::from(4),
+        Err(e) => {
+            let message = format!("{e:#}");
+            child::log(&agent_node_name(index), &message);
+            events.send(&AgentEvent::Error {
+                agent: index,
+                message,
+            });
+            ExitCode::from(1)
+        }
+    }
+}
+
+pub(crate) enum Exit {
+    Clean,
+    PlantGone,
+    OrchestratorGone,
+}
+
+fn exit_of(c: StopCause) -> Exit {
+    match c {
+        StopCause::PlantGone => Exit::PlantGone,
+        StopCause::OrchestratorGone => Exit::OrchestratorGone,
+        StopCause::Requested | StopCause::Signal => Exit::Clean,
+    }
+}
+
+/// Realtime: wake up this long before the next world is due.
+const REALTIME_WAKE_AHEAD: Duration = Duration::from_micros(200);
+
+fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("iceoryx2 {what}: {e:?}")
+}
+
+fn percentiles_us(mut v: Vec<u64>) -> Percentiles {
+    if v.is_empty() {
+        return Percentiles::default();
+    }
+    v.sort_unstable();
+    let q = |x: f64| v[((v.len() - 1) as f64 * x).round() as usize] as f64 / 1000.0;
+    Percentiles {
+        count: v.len() as u64,
+        mean: v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64 / 1000.0,
+        p50: q(0.5),
+        p90: q(0.9),
+        p99: q(0.99),
+        p999: q(0.999),
+        max: *v.last().unwrap_or(&0) as f64 / 1000.0,
+    }
+}
+
+fn run<L: Law + Clone>(
+    cfg: &LaunchConfig,
+    events: &mut EventWriter,
+    make: impl FnOnce(&Scenario, usize) -> L,
+) -> Result<Exit> {
+    let Role::Agent(i) = cfg.role else {
+        bail!("launched as {:?}, expected an agent role", cfg.role);
+    };
+    let i = i as usize;
+    let sc = &cfg.scenario;
+    let n = sc.n_followers();
+    if i >= n || n > MAX_FOLLOWERS {
+        bail!("agent index {i} with {n} followers (at most {MAX_FOLLOWERS})");
+    }
+    let me = agent_node_name(i);
+    let iox = cfg.run.iox_config()?;
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(&me).map_err(|e| port_err("node name", e))?)
+        .config(&iox)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| port_err("node", e))?;
+    let ports = open_ports(&node, cfg, i)?;
+    let mut live = Liveness::new(cfg);
+    let mut held = match connect(cfg, &ports, &mut live, events, i)? {
+        Ok(world) => Some(world),
+        Err(exit) => return Ok(exit),
+    };
+    let mut agent = TickLoop::new(cfg, i, make(sc, i), ports, live);
+    let exit = loop {
+        let Some(world) = held.as_deref() else {
+            bail!("no world sample held");
+        };
+        let (k, published_ns) = (world.tick, world.published_ns);
+        agent.tick(world, events)?;
+        if let Some(exit) = agent.wait_next(&mut held, k, published_ns)? {
+            break exit;
+        }
+    };
+    drop(held);
+    agent.done(events);
+    drop(agent);
+    drop(node);
+    Ok(exit)
+}
+
+/// Connect every port, announce readiness (repeated until tick 0 arrives;
+/// the plant ignores duplicates), and wait for the first world. `Err`: the
+/// run ended before it started.
+fn connect(
+    cfg: &LaunchConfig,
+    ports: &Ports,
+    live: &mut Liveness,
+    events: &mut EventWriter,
+    i: usize,
+) -> Result<Result<WorldSample, Exit>> {
+    let degree = ports.neighbours.len();
+    let mut held: Option<WorldSample> = None;
+    let mut announced = false;
+    let mut last_ready: Option<Instant> = None;
+    let mut backoff = Backoff::new(WaitPolicy::SETUP);
+    let setup_timeout = Duration::from_secs(60);
+    loop {
+        // A restarted agent joins a running realtime swarm: the plant
+        // accepts it on its READY, so announce before taking a world.
+        if (!cfg.restart || last_ready.is_some()) && newest_world(ports, &mut held, None)? {
+            if let Some(world) = held {
+                return Ok(Ok(world));
+            }
+        }
+        if stop_received(ports)? {
+            return Ok(Err(Exit::Clean));
+        }
+        if let Err(c) = live.check() {
+            return Ok(Err(exit_of(c)));
+        }
+        if connected(ports, degree, cfg.restart) {
+            if !announced {
+                let _ = ports.estimate.update_connections();
+                let _ = ports.command.update_connections();
+                events.send(&AgentEvent::Connected(ports.report.clone()));
+                announced = true;
+            }
+            if last_ready.is_none_or(|t| t.elapsed() > Duration::from_millis(20)) {
+                let _ = ports.status.send_copy(ready_msg(ports, i));
+                last_ready = Some(Instant::now());
+            }
+        }
+        if backoff.elapsed() > setup_timeout {
+            bail!(
+                "no world tick 0 after {} s (connected: {announced})",
+                setup_timeout.as_secs()
+            );
+        }
+        backoff.idle_sleep();
+    }
+}
