@@ -36,17 +36,7 @@ pub struct Measure<'a> {
 /// Realtime tick period: 1 kHz.
 pub const DT_NS: u64 = 1_000_000;
 
-/// Online CPUs of the machine (not this thread's affinity mask, which
-/// `available_parallelism` would report).
-pub fn online_cpus() -> usize {
-    // SAFETY: sysconf has no preconditions.
-    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
-    if n >= 1 {
-        n as usize
-    } else {
-        1
-    }
-}
+pub use runtime::wait::online_cpus;
 
 /// The runtime's realtime settings (`runtime::child::start`): timer slack
 /// 1 µs and SCHED_FIFO at this priority where permitted.

@@ -98,6 +98,18 @@ impl Backoff {
     }
 }
 
+/// Online CPUs of the machine (not this thread's affinity mask, which
+/// `available_parallelism` would report: a pinned process sees one).
+pub fn online_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n >= 1 {
+        n as usize
+    } else {
+        1
+    }
+}
+
 /// The CPU this thread runs on now, plus one (0: not known), as carried in
 /// [`ipc_types::CommandMsg::cpu`]. `sched_getcpu(3)`: a vDSO read, no syscall.
 #[inline]
