@@ -249,13 +249,13 @@ impl Document {
         s.push_str(&format!("Machine: {}  \n", self.machine.one_line()));
         s.push_str(&format!("Command: `{}`  \n", self.command));
         s.push_str(&format!(
-            "Ticks: {} lockstep, {} realtime (1 kHz), warm-up excluded; repeat {}; pinning {:?}.\n\n",
+            "Ticks: {} lockstep, {} realtime (1 kHz), warm-up excluded for uds and in-process (the iceoryx2 row is the runtime: every tick); repeat {}; pinning {:?}.\n\n",
             self.ticks,
             self.ticks.min(self.extras.realtime_ticks),
             self.extras.repeat,
             self.extras.pin
         ));
-        s.push_str("Round trip = plant publishes the world → last command of that tick received. Link = neighbour estimate published → taken in at the receiver's next tick. All in µs. `× iceoryx2` = round-trip p50 / iceoryx2's p50 (same mode, same size).\n\n");
+        s.push_str("iceoryx2 = the runtime itself (`plant` and `agent` processes, trivial law). Round trip = plant publishes the world → last command of that tick received. Link = neighbour estimate published → taken in at the receiver's next tick. Compute = the agent's step (iceoryx2: inputs in → estimate sent; the baselines: the law alone). All in µs. `× iceoryx2` = round-trip p50 / iceoryx2's p50 (same mode, same size).\n\n");
         s.push_str("| transport | mode | agents | rt p50 | rt p90 | rt p99 | rt p99.9 | rt max | link p50 | compute p50 | missed | × iceoryx2 |\n");
         s.push_str(
             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",

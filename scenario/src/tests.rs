@@ -6,6 +6,7 @@ use super::*;
 const PAPER: &str = include_str!("../../scenarios/paper.toml");
 const SWAP: &str = include_str!("../../scenarios/swap.toml");
 const SWARM32: &str = include_str!("../../scenarios/swarm32.toml");
+const SWARM64: &str = include_str!("../../scenarios/swarm64.toml");
 
 /// paper.toml with the first line that starts with `from` (a line, so a
 /// comment mentioning the value is never the target) replaced by `to`.
@@ -287,6 +288,25 @@ fn swarm32_toml_loads() {
             f.offset,
             [-14.0 + 4.0 * c as f64, -6.0 + 4.0 * r as f64, 0.0]
         );
+    }
+}
+
+#[test]
+fn swarm64_toml_is_an_8_by_8_grid_heard_from_the_centre() {
+    let s = parse(SWARM64, "swarm64.toml").expect("swarm64.toml must load");
+    assert_eq!(s.n_followers(), 64);
+    assert_eq!(s.obstacles.len(), 2);
+    let leaders: Vec<usize> = (0..64).filter(|&i| s.graph.has_leader_edge(i)).collect();
+    assert_eq!(leaders, [27, 28, 35, 36], "followers 28, 29, 36, 37");
+    for (k, f) in s.followers.iter().enumerate() {
+        let (r, c) = (k / 8, k % 8);
+        assert_eq!(
+            f.offset,
+            [-14.0 + 4.0 * c as f64, -14.0 + 4.0 * r as f64, 0.0]
+        );
+        // The 4-neighbour grid.
+        let expect = [r > 0, r < 7, c > 0, c < 7].iter().filter(|b| **b).count();
+        assert_eq!(s.graph.neighbours(k).len(), expect, "follower {}", k + 1);
     }
 }
 
