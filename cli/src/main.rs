@@ -123,8 +123,9 @@ struct UpArgs {
     /// Override the scenario's mode (multi-process only).
     #[arg(long, value_enum)]
     mode: Option<ModeArg>,
-    /// Override the scenario's duration (seconds of simulated time).
-    #[arg(long)]
+    /// Override the scenario's duration of simulated time: seconds (`30`)
+    /// or with a unit (`30s`, `1m30s`, `500ms`).
+    #[arg(long, value_parser = seconds)]
     duration: Option<f64>,
     /// Run directory (default runs/<scenario>-<UTC timestamp>).
     #[arg(long)]
@@ -138,10 +139,11 @@ struct UpArgs {
     #[arg(long)]
     no_figures: bool,
     /// CPU placement (multi-process): free (the kernel's), spread (plant
-    /// on CPU 0, agents alternate), one (all on CPU 0). Default: free in
+    /// on CPU 0, agents alternate), blocks (as spread, graph neighbours in
+    /// index order side by side), one (all on CPU 0). Default: free in
     /// lockstep; in realtime one while the swarm's worst-case compute
     /// fits a quarter of a tick (up to 8 agents at 1 kHz), else free.
-    #[arg(long)]
+    #[arg(long, value_parser = ["free", "spread", "blocks", "one"])]
     pin: Option<String>,
     /// No progress bar and no summary on the terminal.
     #[arg(long, short)]
@@ -160,11 +162,21 @@ struct BenchArgs {
     /// Output directory (default runs/bench-<UTC timestamp>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Modes, comma separated (lockstep, realtime).
-    #[arg(long, value_delimiter = ',', default_value = "lockstep,realtime")]
+    /// Modes, comma separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "lockstep,realtime",
+        value_parser = ["lockstep", "realtime"]
+    )]
     modes: Vec<String>,
-    /// Transports, comma separated (iceoryx2, uds, in-process).
-    #[arg(long, value_delimiter = ',', default_value = "iceoryx2,uds,in-process")]
+    /// Transports, comma separated (iceoryx2 is the runtime itself).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "iceoryx2,uds,in-process",
+        value_parser = ["iceoryx2", "uds", "in-process"]
+    )]
     transports: Vec<String>,
     /// Measurements per point; the one with the median round-trip p50 is
     /// reported (default 1; with --scenario: pairs of runs, default 3).
@@ -173,9 +185,10 @@ struct BenchArgs {
     /// Ticks of a realtime measurement (at most --ticks).
     #[arg(long, default_value_t = 5000)]
     realtime_ticks: u64,
-    /// CPU placement: none, spread (plant on CPU 0, agents alternate), blocks (as
-    /// spread, ring neighbours on the same CPU), one (all on CPU 0).
-    #[arg(long, default_value = "blocks")]
+    /// CPU placement: none (the kernel's), spread (plant on CPU 0, agents
+    /// alternate), blocks (as spread, ring neighbours on the same CPU), one
+    /// (all on CPU 0).
+    #[arg(long, default_value = "blocks", value_parser = ["none", "spread", "blocks", "one"])]
     pin: String,
     /// No progress lines.
     #[arg(long, short)]
@@ -186,8 +199,8 @@ struct BenchArgs {
     /// trajectories are identical (whole.json, whole.md).
     #[arg(long, conflicts_with_all = ["agents", "ticks", "modes", "transports", "realtime_ticks", "pin"])]
     scenario: Option<PathBuf>,
-    /// With --scenario: override the scenario's duration (seconds).
-    #[arg(long, requires = "scenario")]
+    /// With --scenario: override the scenario's duration (`30`, `30s`, `500ms`).
+    #[arg(long, requires = "scenario", value_parser = seconds)]
     duration: Option<f64>,
     /// With --scenario: override one value of the scenario file (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE", requires = "scenario")]
@@ -421,6 +434,25 @@ fn bench_extras(a: &BenchArgs) -> Result<bench::BenchExtras> {
     extras.pin =
         Pin::parse(pin).with_context(|| format!("--pin: {pin:?} is not {}", Pin::NAMES))?;
     Ok(extras)
+}
+
+/// A `--duration`: seconds as a plain number, or a duration with a unit
+/// (`humantime`: `30s`, `1m30s`, `500ms`); positive and finite.
+fn seconds(text: &str) -> Result<f64, String> {
+    let t = text.trim();
+    let s = match t.parse::<f64>() {
+        Ok(x) => x,
+        Err(_) => humantime::parse_duration(t)
+            .map_err(|e| {
+                format!("{e} (give seconds, e.g. 30, or a duration, e.g. 30s, 1m30s, 500ms)")
+            })?
+            .as_secs_f64(),
+    };
+    if s.is_finite() && s > 0.0 {
+        Ok(s)
+    } else {
+        Err(format!("must be a positive duration, got {text:?}"))
+    }
 }
 
 /// `--duration`: a positive number of seconds replaces the scenario's.

@@ -192,3 +192,52 @@ fn whole_run_comparison_of_a_short_paper_run() {
     let left = shm_files_of(pid);
     assert!(left.is_empty(), "files of the run left behind: {left:?}");
 }
+
+/// A bad enumerated value is a usage error (exit 2) that lists the valid
+/// values; durations take units.
+#[test]
+fn bad_values_exit_2_with_the_valid_ones_and_durations_take_units() {
+    let out = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
+        .args(["bench", "--pin", "sprea"])
+        .output()
+        .expect("run orchestrator");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    for v in ["none", "spread", "blocks", "one"] {
+        assert!(err.contains(v), "{err}");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
+        .args(["bench", "--modes", "fast"])
+        .output()
+        .expect("run orchestrator");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
+        .arg("up")
+        .arg(&scenario)
+        .args([
+            "--in-process",
+            "--quiet",
+            "--no-figures",
+            "--duration",
+            "250ms",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .expect("run orchestrator");
+    assert!(out.status.success(), "{out:?}");
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary is JSON");
+    assert_eq!(summary["t_end"].as_f64(), Some(0.25), "{summary}");
+    let out = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
+        .arg("up")
+        .arg(&scenario)
+        .args(["--in-process", "--duration", "30x"])
+        .output()
+        .expect("run orchestrator");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+}
