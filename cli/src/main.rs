@@ -549,8 +549,7 @@ fn up_command(a: UpArgs) -> Result<ExitCode> {
             ModeArg::Realtime => Mode::Realtime,
         };
     }
-    let dir = a.out.unwrap_or_else(|| rundir::default_dir(&s.name));
-    rundir::prepare(&dir)?;
+    let dir = rundir::claim(a.out, &s.name)?;
     up(&s, &dir, a.in_process, placement, !a.no_figures, a.quiet)
 }
 
