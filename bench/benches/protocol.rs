@@ -4,15 +4,15 @@
 
 use std::hint::black_box;
 
-use bench::proto::{self, TimedEstimate};
+use bench::proto;
 use criterion::{criterion_group, criterion_main, Criterion};
-use ipc_types::WorldMsg;
+use ipc_types::{EstimateMsg, WorldMsg};
 
 fn protocol(c: &mut Criterion) {
     let mut w = WorldMsg::default();
     proto::fill_world(&mut w, 7, 16, 0.001);
     let l = proto::leader(7, 0.001);
-    let nb = [TimedEstimate::default(); 2];
+    let nb = [EstimateMsg::default(); 2];
     c.bench_function("trivial agent step (with leader)", |b| {
         b.iter(|| proto::trivial_agent(black_box(0), black_box(&w), Some(black_box(&l)), &[]))
     });

@@ -5,10 +5,10 @@
 use std::time::{Duration, Instant};
 
 use hdrhistogram::Histogram;
-use ipc_types::{CommandMsg, LeaderMsg, WorldMsg};
+use ipc_types::{CommandMsg, EstimateMsg, LeaderMsg, WorldMsg};
 use runtime::wait;
 
-use super::proto::{self, now_ns, HistData, NodeReport, TimedEstimate};
+use super::proto::{self, now_ns, HistData, NodeReport};
 
 /// One published tick whose commands are not all in yet.
 #[derive(Debug, Clone)]
@@ -133,10 +133,10 @@ pub struct AgentCore {
     warmup: u64,
     pub leader: Option<LeaderMsg>,
     /// Newest estimate per neighbour (by position in the neighbour list).
-    nb: Vec<Option<TimedEstimate>>,
+    nb: Vec<Option<EstimateMsg>>,
     /// Estimates received since the last tick began (not yet timed).
-    fresh: Vec<TimedEstimate>,
-    nb_buf: Vec<TimedEstimate>,
+    fresh: Vec<EstimateMsg>,
+    nb_buf: Vec<EstimateMsg>,
     /// (tick, inputs in, compute end) of the step not yet recorded.
     pending: Option<(u64, u64, u64)>,
     link: Histogram<u64>,
@@ -162,9 +162,9 @@ impl AgentCore {
 
     /// An estimate from the neighbour at position `slot` was taken in.
     #[inline]
-    pub fn estimate(&mut self, slot: usize, e: TimedEstimate) {
+    pub fn estimate(&mut self, slot: usize, e: EstimateMsg) {
         if let Some(s) = self.nb.get_mut(slot) {
-            if s.is_none_or(|o| e.est.tick > o.est.tick) {
+            if s.is_none_or(|o| e.tick > o.tick) {
                 *s = Some(e);
             }
             self.fresh.push(e);
@@ -186,7 +186,7 @@ impl AgentCore {
     /// (the end of each fresh estimate's link, the start of the compute)
     /// and compute end (the start of this estimate's link).
     #[inline]
-    pub fn step(&mut self, world: &WorldMsg) -> (TimedEstimate, CommandMsg) {
+    pub fn step(&mut self, world: &WorldMsg) -> (EstimateMsg, CommandMsg) {
         self.nb_buf.clear();
         self.nb_buf.extend(self.nb.iter().flatten().copied());
         // As runtime::agent: where this agent computes, for the plant's wait.
@@ -202,7 +202,7 @@ impl AgentCore {
         cmd.step_ns = c1.saturating_sub(c0);
         cmd.cpu = cpu;
         self.pending = Some((world.tick, c0, c1));
-        (TimedEstimate { est, sent_ns: c1 }, cmd)
+        (EstimateMsg { sent_ns: c1, ..est }, cmd)
     }
 
     /// After the sends of a [`AgentCore::step`]: record its link and
@@ -213,7 +213,7 @@ impl AgentCore {
             return;
         };
         for e in self.fresh.drain(..) {
-            if e.est.tick >= self.warmup {
+            if e.tick >= self.warmup {
                 let _ = self.link.record(c0.saturating_sub(e.sent_ns).max(1));
             }
         }

@@ -8,10 +8,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Result};
 use crossbeam_channel::{unbounded, Receiver, RecvTimeoutError, Sender};
-use ipc_types::{CommandMsg, LeaderMsg, WorldMsg};
+use ipc_types::{CommandMsg, EstimateMsg, LeaderMsg, WorldMsg};
 
 use super::common::{AgentCore, Tracks};
-use super::proto::{self, now_ns, BenchMode, NodeReport, TimedEstimate};
+use super::proto::{self, now_ns, BenchMode, NodeReport};
 
 enum Down {
     Leader(LeaderMsg),
@@ -48,8 +48,8 @@ pub fn run(
         down_rx.push(Some(r));
     }
     // Directed links j -> i.
-    let mut est_tx: Vec<Vec<Sender<TimedEstimate>>> = vec![Vec::new(); n];
-    let mut est_rx: Vec<Vec<Receiver<TimedEstimate>>> = (0..n).map(|_| Vec::new()).collect();
+    let mut est_tx: Vec<Vec<Sender<EstimateMsg>>> = vec![Vec::new(); n];
+    let mut est_rx: Vec<Vec<Receiver<EstimateMsg>>> = (0..n).map(|_| Vec::new()).collect();
     for (i, rx) in est_rx.iter_mut().enumerate() {
         for j in proto::neighbours(i, n) {
             let (t, r) = unbounded();

@@ -6,7 +6,6 @@ use std::io::{Read, Write};
 
 use anyhow::{bail, Context, Result};
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::ZeroCopySend;
 use ipc_types::{CommandMsg, EstimateMsg, LeaderMsg, QpCode, RunIds, WorldMsg, MAX_OBSTACLES};
 use serde::{Deserialize, Serialize};
 
@@ -127,18 +126,6 @@ pub fn read_config(r: &mut impl Read) -> Result<NodeConfig> {
     Ok(cfg)
 }
 
-/// The estimate (χ_i, ς_i) of [`EstimateMsg`] plus the sender's publish
-/// time, so that the receiver can measure the link latency. Bench only:
-/// the runtime's `EstimateMsg` has no timestamp field.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("safeswarm::bench::TimedEstimateMsg.v1")]
-pub struct TimedEstimate {
-    pub est: EstimateMsg,
-    /// CLOCK_MONOTONIC ns just before the send.
-    pub sent_ns: u64,
-}
-
 /// CLOCK_MONOTONIC in ns: one clock for every process of the machine
 /// (`std::time::Instant` values cannot be compared across processes).
 pub use runtime::wait::monotonic_ns as now_ns;
@@ -220,7 +207,7 @@ pub fn trivial_agent(
     i: usize,
     world: &WorldMsg,
     leader: Option<&LeaderMsg>,
-    nb: &[TimedEstimate],
+    nb: &[EstimateMsg],
 ) -> (EstimateMsg, CommandMsg) {
     let me = world.followers().get(i).copied().unwrap_or_default();
     let (mut chi, mut zeta) = ([0.0; 3], [0.0; 3]);
@@ -231,8 +218,8 @@ pub fn trivial_agent(
         let w = 1.0 / nb.len() as f64;
         for e in nb {
             for d in 0..3 {
-                chi[d] += w * e.est.chi[d];
-                zeta[d] += w * e.est.zeta[d];
+                chi[d] += w * e.chi[d];
+                zeta[d] += w * e.zeta[d];
             }
         }
     }
@@ -247,7 +234,7 @@ pub fn trivial_agent(
         world_tick: world.tick as u32,
         chi,
         zeta,
-        // The baselines stamp the send in their `TimedEstimate` wrapper.
+        // Stamped by the caller when its compute ends.
         sent_ns: 0,
     };
     let cmd = CommandMsg {
@@ -312,7 +299,7 @@ pub fn payload_sizes() -> [(&'static str, usize); 4] {
     [
         ("world", std::mem::size_of::<WorldMsg>()),
         ("leader", std::mem::size_of::<LeaderMsg>()),
-        ("estimate", std::mem::size_of::<TimedEstimate>()),
+        ("estimate", std::mem::size_of::<EstimateMsg>()),
         ("command", std::mem::size_of::<CommandMsg>()),
     ]
 }
@@ -386,12 +373,9 @@ mod tests {
         let (e, c) = trivial_agent(0, &w, Some(&l), &[]);
         assert_eq!(e.chi, l.p);
         assert_eq!(c.tick, 3);
-        let nb = TimedEstimate {
-            est: EstimateMsg {
-                chi: [2.0, 0.0, 0.0],
-                ..Default::default()
-            },
-            sent_ns: 0,
+        let nb = EstimateMsg {
+            chi: [2.0, 0.0, 0.0],
+            ..Default::default()
         };
         let (e, _) = trivial_agent(1, &w, None, &[nb]);
         assert_eq!(e.chi, [2.0, 0.0, 0.0]);

@@ -10,11 +10,13 @@ use std::os::fd::{FromRawFd, OwnedFd};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use ipc_types::{control, status, CommandMsg, ControlMsg, LeaderMsg, StatusMsg, WorldMsg};
+use ipc_types::{
+    control, status, CommandMsg, ControlMsg, EstimateMsg, LeaderMsg, StatusMsg, WorldMsg,
+};
 use runtime::wait;
 
 use super::common::{AgentCore, Tracks, Watch};
-use super::proto::{self, now_ns, BenchMode, NodeConfig, NodeReport, TimedEstimate};
+use super::proto::{self, now_ns, BenchMode, NodeConfig, NodeReport};
 
 /// A connected pair of `SOCK_SEQPACKET` sockets (close-on-exec; the spawner
 /// clears the flag for the child that inherits one end).
@@ -339,7 +341,7 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
         }
         for (slot, &fd) in edges.iter().enumerate() {
             while let Got::Msg(len) = recv(fd, &mut ebuf, libc::MSG_DONTWAIT)? {
-                if let Some(e) = read_as::<TimedEstimate>(&ebuf, len) {
+                if let Some(e) = read_as::<EstimateMsg>(&ebuf, len) {
                     core.estimate(slot, e);
                 }
             }
