@@ -369,19 +369,19 @@ fn perr<E: std::fmt::Debug>(e: E) -> anyhow::Error {
 /// line per transport × mode (realtime dashed).
 fn plot(path: &Path, doc: &Document) -> Result<()> {
     register_font();
-    let root = BitMapBackend::new(path, (1400, 600)).into_drawing_area();
+    let root = BitMapBackend::new(path, (2000, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(perr)?;
     let (title_area, body) = root.split_vertically(40);
     title_area
         .titled(
             &format!(
-                "safeswarm bench: round trip per tick vs swarm size — {}",
+                "safeswarm bench: round trip and missed ticks vs swarm size — {}",
                 doc.machine.one_line()
             ),
             ("sans-serif", 18),
         )
         .map_err(perr)?;
-    let panels = body.split_evenly((1, 2));
+    let panels = body.split_evenly((1, 3));
     let ok: Vec<&BenchResult> = doc
         .results
         .iter()
@@ -466,6 +466,74 @@ fn plot(path: &Path, doc: &Document) -> Result<()> {
             .draw()
             .map_err(perr)?;
     }
+    if let Some(panel) = panels.get(2) {
+        missed_panel(panel, &ok, xmax)?;
+    }
     root.present().map_err(perr)?;
+    Ok(())
+}
+
+/// Realtime: the share of measured ticks in which some command missed the
+/// next deadline, per transport (log scale; a run without a miss is drawn
+/// at the panel's floor, 0.001 %).
+fn missed_panel(
+    panel: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    ok: &[&BenchResult],
+    xmax: f64,
+) -> Result<()> {
+    const FLOOR: f64 = 1e-3;
+    let mut chart = ChartBuilder::on(panel)
+        .caption(
+            "realtime ticks missed (% of ticks, log scale)",
+            ("sans-serif", 18),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(
+            (0.8f64..xmax * 1.25).log_scale(),
+            (FLOOR..100.0).log_scale(),
+        )
+        .map_err(perr)?;
+    chart
+        .configure_mesh()
+        .x_desc("agents")
+        .y_desc("% of ticks")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y}"))
+        .draw()
+        .map_err(perr)?;
+    for t in Transport::ALL {
+        let mut pts: Vec<(f64, f64)> = ok
+            .iter()
+            .filter(|r| r.transport == t.label() && r.mode == BenchMode::Realtime.label())
+            .filter(|r| r.ticks > 0)
+            .map(|r| {
+                let pct = 100.0 * r.missed_deadlines as f64 / r.ticks as f64;
+                (r.agents as f64, pct.max(FLOOR))
+            })
+            .collect();
+        if pts.is_empty() {
+            continue;
+        }
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let c = colour(t);
+        chart
+            .draw_series(DashedLineSeries::new(pts.clone(), 8, 5, c.stroke_width(2)))
+            .map_err(perr)?
+            .label(format!("{} realtime", t.label()))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart
+            .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
+            .map_err(perr)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(perr)?;
     Ok(())
 }
