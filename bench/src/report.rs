@@ -452,24 +452,45 @@ fn plot(path: &Path, doc: &Document) -> Result<()> {
                 series.label(label).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });
-                chart
-                    .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
-                    .map_err(perr)?;
+                draw_markers(&mut chart, &pts, c)?;
             }
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(perr)?;
+        draw_legend(&mut chart)?;
     }
     if let Some(panel) = panels.get(2) {
         missed_panel(panel, &ok, xmax)?;
     }
     root.present().map_err(perr)?;
+    Ok(())
+}
+
+/// A chart of the bench figure: log-scaled agents against a log-scaled figure.
+type LogChart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<
+        plotters::coord::combinators::LogCoord<f64>,
+        plotters::coord::combinators::LogCoord<f64>,
+    >,
+>;
+
+/// The legend box of every panel.
+fn draw_legend<'a, 'b: 'a>(chart: &mut LogChart<'a, 'b>) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(perr)
+}
+
+/// A dot at every measured point of a series.
+fn draw_markers(chart: &mut LogChart<'_, '_>, pts: &[(f64, f64)], c: RGBColor) -> Result<()> {
+    chart
+        .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
+        .map_err(perr)?;
     Ok(())
 }
 
@@ -523,17 +544,8 @@ fn missed_panel(
             .map_err(perr)?
             .label(format!("{} realtime", t.label()))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        chart
-            .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
-            .map_err(perr)?;
+        draw_markers(&mut chart, &pts, c)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(perr)?;
+    draw_legend(&mut chart)?;
     Ok(())
 }
