@@ -72,7 +72,7 @@ pub fn measure(m: &Measure) -> BenchResult {
     let out = match m.transport {
         Transport::InProcess => {
             let cpus: Vec<Option<usize>> = (0..=m.n).map(|s| cpu_for(m.pin, s, m.n)).collect();
-            inproc::run(m.n, m.mode, m.ticks, m.warmup, DT_NS, &cpus)
+            inproc::run(m.n, m.mode, m.ticks, m.warmup, DT_NS, &cpus, m.interrupted)
         }
         _ => {
             let root = ipc_types::root::base_dir()
