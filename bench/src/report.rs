@@ -228,7 +228,7 @@ impl Document {
                 "agent": "trivial: u = -(p - chi - offset) - (v - zeta), chi/zeta from the leader or the neighbours' mean",
                 "iceoryx2_wait": {
                     "lockstep": format!("{:?}", runtime::wait::WaitPolicy::LOCKSTEP),
-                    "realtime_agent": format!("{:?}", runtime::wait::WaitPolicy::REALTIME_AGENT),
+                    "realtime_agent": format!("{:?}, then the tick bell (ipc_types::bell)", runtime::wait::WaitPolicy::REALTIME_AGENT),
                 },
             },
             "definitions": {

@@ -6,6 +6,7 @@
 //! sweep of dead runs ([`root`]), the reports children send to the
 //! orchestrator ([`events`]) and who may send on which service ([`trust`]).
 
+pub mod bell;
 pub mod convert;
 pub mod events;
 pub mod launch;

@@ -12,9 +12,9 @@
 //! | `safeswarm/R/control` | pub-sub [`ControlMsg`] | plant → every agent |
 //! | `safeswarm/R/faults` | pub-sub [`LinkFaultMsg`] | plant → every agent (live link faults) |
 //! | `safeswarm/R/peers` | pub-sub [`PeerMsg`] | plant → every agent (estimate publishers) |
-//! | `safeswarm/R/wake` | event | plant → every agent (realtime wake-up) |
 //!
-//! Every service admits exactly one publisher (one notifier for `wake`): its
+//! (A realtime run also has the tick bell, a shared word outside iceoryx2:
+//! [`crate::bell`].) Every service admits exactly one publisher: its
 //! owner. Another process can open one only while the owner's port is gone
 //! (a killed agent, before its restart), and its samples are then dropped by
 //! the receiver, which checks each sample's sender ([`crate::trust`]). A
@@ -41,7 +41,6 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{ipc, ServiceName, ZeroCopySend};
-use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use crate::messages::*;
@@ -49,8 +48,6 @@ use crate::IpcError;
 
 /// A publish-subscribe service of this project.
 pub type PubSub<T> = PubSubFactory<ipc::Service, T, ()>;
-/// An event service of this project.
-pub type Event = EventFactory<ipc::Service>;
 
 /// Room for monitoring tools (e.g. `iox2`) on top of the followers and the
 /// plant. Every slot is walked by each send, used or not: kept small.
@@ -102,9 +99,6 @@ impl ServiceNames {
     }
     pub fn peers(&self) -> String {
         format!("{}/peers", self.base)
-    }
-    pub fn wake(&self) -> String {
-        format!("{}/wake", self.base)
     }
 }
 
@@ -247,31 +241,6 @@ pub fn peers(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<PeerM
             ..Sizing::fan_out(n.followers)
         },
     )
-}
-/// `<run>/wake`: the plant's per-tick wake-up for agents that block (realtime).
-pub fn wake(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<Event, IpcError> {
-    let name = n.wake();
-    let sn = service_name(&name)?;
-    let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
-        let r = node
-            .service_builder(&sn)
-            .event()
-            .max_listeners(n.followers + SPARE_PORTS)
-            .max_notifiers(PUBLISHERS)
-            .max_nodes(PUBLISHERS + n.followers + 2 * SPARE_PORTS)
-            .open_or_create();
-        match r {
-            Ok(f) => return Ok(f),
-            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
-            Err(e) => {
-                return Err(IpcError::Service {
-                    name,
-                    message: format!("{e:?}"),
-                })
-            }
-        }
-    }
 }
 
 type WorldSample =

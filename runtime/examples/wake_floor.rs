@@ -12,16 +12,26 @@
 //! - `chain`: agents block on a futex word each; the plant wakes the head
 //!   of each of `chains` chains, each agent wakes the next one of its chain
 //!   when done, each tail wakes the plant (with `pin`, chain c runs on
-//!   CPU c, so every wake-up but the heads' stays on its core).
+//!   CPU c, so every wake-up but the heads' stays on its core);
+//! - `sleep` (realtime only): agents sleep until `SAFESWARM_FLOOR_AHEAD_US`
+//!   (default 200) before the tick is due, then poll (what the runtime's
+//!   realtime agents do).
+//!
+//! With a `PERIOD_US` the floor is that of a realtime run instead: the
+//! plant releases tick k at t0 + k·period (an absolute sleep, SCHED_FIFO
+//! 11; agents SCHED_FIFO 10, as the runtime's defaults) without waiting for
+//! the agents, and a tick whose agents are not all done when the next one
+//! is due is missed.
 //!
 //! ```sh
 //! cargo run --release -p safeswarm-runtime --example wake_floor -- \
-//!     STRATEGY AGENTS [TICKS] [AGENT_US] [PLANT_US] [CHAINS] [pin|free]
+//!     STRATEGY AGENTS [TICKS] [AGENT_US] [PLANT_US] [CHAINS] [pin|free] [PERIOD_US]
 //! ```
 //!
-//! Prints the median and p99 of the tick (release to all done) in µs.
+//! Prints the median and p99 of the tick (release to all done) in µs, and
+//! realtime the ticks missed, the plant's overruns and the CPU used.
 
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use rustix::thread::futex;
@@ -40,6 +50,11 @@ struct Shared {
     plant: AtomicU32,
     /// Per agent: its wake-up word (chain).
     agent: [AtomicU32; MAX],
+    /// Realtime: per agent, the last tick done and when (CLOCK_MONOTONIC).
+    done_tick: [AtomicU32; MAX],
+    done_ns: [AtomicU64; MAX],
+    /// Realtime: tick k is due at `t0_ns` + k·period.
+    t0_ns: AtomicU64,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -47,6 +62,7 @@ enum Strategy {
     Poll,
     Broadcast,
     Chain,
+    Sleep,
 }
 
 struct Setup {
@@ -57,6 +73,8 @@ struct Setup {
     plant_us: f64,
     chains: usize,
     pin: bool,
+    /// 0: lockstep.
+    period_ns: u64,
 }
 
 fn busy(us: f64) {
@@ -113,10 +131,13 @@ fn agent(sh: &Shared, i: usize, s: &Setup) {
         pin_to((i % s.chains) % cpus);
     }
     maybe_rr();
+    if s.period_ns > 0 {
+        return realtime_agent(sh, i, s);
+    }
     let n = s.n as u32;
     for k in 1..=s.ticks {
         match s.strategy {
-            Strategy::Poll => {
+            Strategy::Poll | Strategy::Sleep => {
                 while sh.tick.load(Ordering::Acquire) < k {
                     runtime::wait::yield_now();
                 }
@@ -141,7 +162,7 @@ fn agent(sh: &Shared, i: usize, s: &Setup) {
         busy(s.agent_us);
         let before = sh.done.fetch_add(1, Ordering::AcqRel);
         match s.strategy {
-            Strategy::Poll => {}
+            Strategy::Poll | Strategy::Sleep => {}
             Strategy::Broadcast => {
                 if before + 1 == n {
                     bump_and_wake(&sh.plant);
@@ -160,6 +181,98 @@ fn agent(sh: &Shared, i: usize, s: &Setup) {
     }
 }
 
+/// SCHED_FIFO at `p` (the runtime's realtime policy); ignored if refused.
+fn fifo(p: i32) {
+    let p = libc::sched_param { sched_priority: p };
+    // SAFETY: valid parameter for this process.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) };
+}
+
+fn broadcast_wait(word: &AtomicU32, k: u32) {
+    loop {
+        let t = word.load(Ordering::Acquire);
+        if t >= k {
+            return;
+        }
+        let timeout = futex::Timespec {
+            tv_sec: 0,
+            tv_nsec: 10_000_000,
+        };
+        let _ = futex::wait(word, futex::Flags::empty(), t, Some(&timeout));
+    }
+}
+
+fn realtime_agent(sh: &Shared, i: usize, s: &Setup) {
+    fifo(10);
+    let ahead_ns = std::env::var("SAFESWARM_FLOOR_AHEAD_US")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .map_or(200_000, |us| (us * 1000.0) as u64);
+    let mut k = 1;
+    while k <= s.ticks {
+        match s.strategy {
+            Strategy::Broadcast | Strategy::Chain => broadcast_wait(&sh.tick, k),
+            Strategy::Poll | Strategy::Sleep => {
+                if s.strategy == Strategy::Sleep {
+                    let due = sh.t0_ns.load(Ordering::Acquire) + k as u64 * s.period_ns;
+                    runtime::wait::sleep_until_monotonic_ns(due.saturating_sub(ahead_ns));
+                }
+                while sh.tick.load(Ordering::Acquire) < k {
+                    runtime::wait::yield_now();
+                }
+            }
+        }
+        // Late: skip to the newest tick, as a realtime agent does.
+        let k_now = sh.tick.load(Ordering::Acquire);
+        busy(s.agent_us);
+        sh.done_ns[i].store(runtime::wait::monotonic_ns(), Ordering::Release);
+        sh.done_tick[i].store(k_now, Ordering::Release);
+        k = k_now + 1;
+    }
+}
+
+/// Realtime: (round trips of the complete ticks, missed, overruns).
+fn realtime_plant(sh: &Shared, s: &Setup) -> (Vec<u64>, u64, u64) {
+    fifo(11);
+    let n = s.n;
+    let mut rts = Vec::with_capacity(s.ticks as usize);
+    let (mut missed, mut overruns) = (0, 0);
+    let t0 = runtime::wait::monotonic_ns() + 100_000_000;
+    sh.t0_ns.store(t0, Ordering::Release);
+    let mut released = 0u64;
+    for k in 1..=s.ticks + 1 {
+        let due = t0 + k as u64 * s.period_ns;
+        runtime::wait::sleep_until_monotonic_ns(due);
+        let now = runtime::wait::monotonic_ns();
+        if now.saturating_sub(due) > s.period_ns {
+            overruns += 1;
+        }
+        if k > 1 {
+            let prev = k - 1;
+            let all = (0..n).all(|i| sh.done_tick[i].load(Ordering::Acquire) >= prev);
+            if all {
+                let last = (0..n)
+                    .map(|i| sh.done_ns[i].load(Ordering::Acquire))
+                    .max()
+                    .unwrap_or(0);
+                rts.push(last.saturating_sub(released));
+            } else {
+                missed += 1;
+            }
+        }
+        if k > s.ticks {
+            break;
+        }
+        busy(s.plant_us);
+        released = runtime::wait::monotonic_ns();
+        sh.tick.store(k, Ordering::Release);
+        if matches!(s.strategy, Strategy::Broadcast | Strategy::Chain) {
+            let _ = futex::wake(&sh.tick, futex::Flags::empty(), u32::MAX >> 1);
+        }
+    }
+    (rts, missed, overruns)
+}
+
 fn plant(sh: &Shared, s: &Setup) -> Vec<u64> {
     if s.pin {
         pin_to(0);
@@ -176,7 +289,7 @@ fn plant(sh: &Shared, s: &Setup) -> Vec<u64> {
         let plant_seen = sh.plant.load(Ordering::Acquire);
         sh.tick.store(k, Ordering::Release);
         match s.strategy {
-            Strategy::Poll => {}
+            Strategy::Poll | Strategy::Sleep => {}
             Strategy::Broadcast => {
                 let _ = futex::wake(&sh.tick, futex::Flags::empty(), u32::MAX >> 1);
             }
@@ -187,7 +300,7 @@ fn plant(sh: &Shared, s: &Setup) -> Vec<u64> {
             }
         }
         match s.strategy {
-            Strategy::Poll => {
+            Strategy::Poll | Strategy::Sleep => {
                 while sh.done.load(Ordering::Acquire) < n {
                     runtime::wait::yield_now();
                 }
@@ -210,6 +323,7 @@ fn parse() -> Result<Setup, String> {
         "poll" => Strategy::Poll,
         "broadcast" => Strategy::Broadcast,
         "chain" => Strategy::Chain,
+        "sleep" => Strategy::Sleep,
         other => return Err(format!("unknown strategy {other}")),
     };
     let num = |i: usize, d: &str| -> Result<f64, String> {
@@ -229,6 +343,7 @@ fn parse() -> Result<Setup, String> {
         plant_us: num(4, "10")?,
         chains: (num(5, "2")? as usize).max(1),
         pin: get(6, "pin") == "pin",
+        period_ns: (num(7, "0")? * 1000.0) as u64,
     })
 }
 
@@ -277,12 +392,24 @@ fn main() {
         }
         pids.push(pid);
     }
-    let mut ticks = plant(sh, &s);
+    let usage0 = children_cpu_s();
+    let (mut ticks, realtime) = if s.period_ns > 0 {
+        let (rts, missed, overruns) = {
+            if s.pin {
+                pin_to(0);
+            }
+            realtime_plant(sh, &s)
+        };
+        (rts, Some((missed, overruns)))
+    } else {
+        (plant(sh, &s), None)
+    };
     for pid in pids {
         let mut status = 0;
         // SAFETY: waiting on our own child.
         unsafe { libc::waitpid(pid, &mut status, 0) };
     }
+    let cpu_s = children_cpu_s() - usage0 + self_cpu_s();
     let mean = ticks.iter().sum::<u64>() as f64 / ticks.len().max(1) as f64 / 1000.0;
     ticks.sort_unstable();
     let q = |x: f64| ticks[((ticks.len() - 1) as f64 * x) as usize] as f64 / 1000.0;
@@ -290,6 +417,7 @@ fn main() {
         Strategy::Poll => "poll",
         Strategy::Broadcast => "broadcast",
         Strategy::Chain => "chain",
+        Strategy::Sleep => "sleep",
     };
     println!(
         "{name:9} agents {:3} chains {} {} agent {:.1} µs plant {:.1} µs: tick mean {:7.1} p50 {:7.1} p99 {:7.1} µs",
@@ -302,4 +430,32 @@ fn main() {
         q(0.5),
         q(0.99)
     );
+    if let Some((missed, overruns)) = realtime {
+        let wall_s = s.ticks as f64 * s.period_ns as f64 * 1e-9;
+        println!(
+            "realtime, period {:.0} µs: missed {missed} of {} ticks ({:.2} %), plant overruns {overruns}, CPU {:.0} % of one core",
+            s.period_ns as f64 / 1000.0,
+            s.ticks,
+            100.0 * missed as f64 / s.ticks.max(1) as f64,
+            100.0 * cpu_s / wall_s
+        );
+    }
+}
+
+fn rusage_s(who: i32) -> f64 {
+    // SAFETY: a zeroed rusage is valid output space.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: valid out-pointer.
+    unsafe { libc::getrusage(who, &mut u) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+/// CPU seconds of the waited-for children.
+fn children_cpu_s() -> f64 {
+    rusage_s(libc::RUSAGE_CHILDREN)
+}
+
+fn self_cpu_s() -> f64 {
+    rusage_s(libc::RUSAGE_SELF)
 }

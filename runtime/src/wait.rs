@@ -6,10 +6,11 @@
 //! wake-up, `sched_yield` polling ~5 µs per tick for 4 agents. So a waiter
 //! first polls with `sched_yield` between polls (it gives the core to a
 //! runnable peer, and returns at once when there is none) for a bounded
-//! time, then blocks in short naps: on an iceoryx2 listener with a timeout
-//! when it has one (iceoryx2 0.10 can lose a wake-up under load: never block
-//! without a timeout, always poll before blocking), else a plain sleep. An
-//! idle process therefore burns at most `spin_for` of CPU per wait.
+//! time, then blocks in short naps: a realtime agent on the plant's tick
+//! bell ([`ipc_types::bell`]: one futex word, rung after every world; a
+//! nap also ends on its timeout, so a lost ring costs at most that), else
+//! a plain sleep. An idle process therefore burns at most `spin_for` of CPU
+//! per wait.
 
 use std::time::{Duration, Instant};
 
@@ -30,8 +31,8 @@ impl WaitPolicy {
         nap: Duration::from_micros(200),
     };
     /// Realtime agents, once woken shortly before the next tick is due
-    /// (they sleep until then): poll for a while, then block on the wake
-    /// event (the plant notifies every tick).
+    /// (they sleep until then): poll for a while, then sleep on the tick
+    /// bell (the plant rings it after every world).
     pub const REALTIME_AGENT: WaitPolicy = WaitPolicy {
         spin_for: Duration::from_micros(400),
         nap: Duration::from_millis(3),

@@ -9,7 +9,6 @@ use std::cell::RefCell;
 
 use anyhow::Result;
 
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -59,7 +58,8 @@ pub(super) struct Ports {
     /// The plant has announced this agent's own estimate publisher: it
     /// is part of the swarm (its neighbours accept its estimates).
     pub(super) admitted: bool,
-    pub(super) wake: Option<Listener<ipc::Service>>,
+    /// Realtime: the plant's tick bell ([`ipc_types::bell`]).
+    pub(super) bell: Option<ipc_types::bell::Bell>,
     pub(super) report: AgentConnections,
     pub(super) gate: Gate,
 }
@@ -162,14 +162,8 @@ pub(super) fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize
         .create()
         .map_err(|e| port_err(&names.command(i), e))?;
     published.push(names.command(i));
-    let wake = if cfg.mode == Mode::Realtime {
-        let svc = services::wake(node, &names)?;
-        let l = svc
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err(&names.wake(), e))?;
-        subscribed.push(names.wake());
-        Some(l)
+    let bell = if cfg.mode == Mode::Realtime {
+        Some(ipc_types::bell::Bell::open(&cfg.run.iox_root)?)
     } else {
         None
     };
@@ -200,7 +194,7 @@ pub(super) fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize
         peers,
         peers_seen: u32::MAX,
         admitted: false,
-        wake,
+        bell,
         report,
         gate: Gate {
             plant: cfg.plant_ports,

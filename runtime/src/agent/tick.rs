@@ -29,7 +29,6 @@ pub(super) struct TickLoop<L> {
     follower: Follower<L>,
     avoidance: bool,
     neighbour_stale: u64,
-    tick_len: Duration,
     obstacles: Vec<ObstacleState>,
     peers: Vec<FollowerState>,
     leader_latest: Option<LeaderMsg>,
@@ -39,6 +38,7 @@ pub(super) struct TickLoop<L> {
     faults_seen: u32,
     last_tick: Option<u64>,
     schedule: TickSchedule,
+    tick_len: Duration,
     estimate_errors: u64,
     last_status: Instant,
     ticks: u64,
@@ -59,7 +59,6 @@ impl<L: Law + Clone> TickLoop<L> {
             follower: Follower::new(sc, i, law),
             avoidance: sc.safety.follower_avoidance,
             neighbour_stale: u64::from(sc.runtime.neighbour_stale_ticks),
-            tick_len: Duration::from_secs_f64(sc.dt),
             obstacles: Vec::with_capacity(ipc_types::MAX_OBSTACLES),
             peers: Vec::with_capacity(sc.n_followers()),
             leader_latest: None,
@@ -67,6 +66,7 @@ impl<L: Law + Clone> TickLoop<L> {
             faults_seen: u32::MAX,
             last_tick: None,
             schedule: TickSchedule::new(Duration::from_secs_f64(sc.dt)),
+            tick_len: Duration::from_secs_f64(sc.dt),
             estimate_errors: 0,
             last_status: Instant::now(),
             ticks: 0,
@@ -293,17 +293,20 @@ impl<L: Law + Clone> TickLoop<L> {
     }
 
     /// Wait for the world after tick `k` into `held`; `Some`: the run is over.
-    /// Realtime: sleep until shortly before it is due (keyed to the
-    /// plant's schedule, world k+1 due at t0 + (k+1)·dt estimated from the
-    /// publish stamps, not to when this agent happened to get world k),
-    /// then poll, then block on the plant's wake-up event.
+    /// Lockstep: yield-poll, then nap ([`WaitPolicy::LOCKSTEP`]). Realtime:
+    /// sleep until shortly before world k+1 is due (keyed to the plant's
+    /// schedule, world k+1 due at t0 + (k+1)·dt estimated from the publish
+    /// stamps, not to when this agent happened to get world k), poll
+    /// ([`WaitPolicy::REALTIME_AGENT`]), then sleep on the plant's tick bell,
+    /// which rings after each world and the stop ([`ipc_types::bell`]).
     pub(super) fn wait_next(
         &mut self,
         held: &mut Option<WorldSample>,
         k: u64,
         published_ns: u64,
     ) -> Result<Option<Exit>> {
-        if self.mode == Mode::Realtime {
+        let realtime = self.mode == Mode::Realtime;
+        if realtime {
             self.schedule.observe(k, published_ns);
             let wake_ns = self
                 .schedule
@@ -316,19 +319,20 @@ impl<L: Law + Clone> TickLoop<L> {
                 wait::sleep_until_monotonic_ns(w.min(cap));
             }
         }
-        let next = (self.mode == Mode::Lockstep).then_some(k + 1);
-        let policy = match self.mode {
-            Mode::Lockstep => WaitPolicy::LOCKSTEP,
-            Mode::Realtime => WaitPolicy::REALTIME_AGENT,
-        };
-        let mut backoff = Backoff::new(policy);
-        if next.is_some() {
+        let (next, policy) = if realtime {
+            (None, WaitPolicy::REALTIME_AGENT)
+        } else {
             // Lockstep: world k+1 needs this command first, so a poll now
             // finds nothing; hand the core to a peer before the first poll
             // (returns at once when no other process wants this core).
             wait::yield_now();
-        }
+            (Some(k + 1), WaitPolicy::LOCKSTEP)
+        };
+        let mut backoff = Backoff::new(policy);
         loop {
+            // Read before the poll: a ring after it moves the word, and the
+            // sleep below then returns at once.
+            let rung = self.ports.bell.as_ref().map(|b| b.current());
             if newest_world(&self.ports, held, next)? {
                 return Ok(None);
             }
@@ -342,11 +346,9 @@ impl<L: Law + Clone> TickLoop<L> {
                 }
                 return Ok(Some(exit_of(c)));
             }
-            match &self.ports.wake {
-                Some(l) => backoff.idle(|nap| {
-                    let _ = l.timed_wait(|_| {}, nap);
-                }),
-                None => backoff.idle_sleep(),
+            match (&self.ports.bell, rung) {
+                (Some(bell), Some(seen)) => backoff.idle(|nap| bell.wait(seen, nap)),
+                _ => backoff.idle_sleep(),
             }
         }
     }

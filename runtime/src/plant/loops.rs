@@ -280,8 +280,8 @@ pub(super) fn realtime(
             return Ok((k, None, applied.rejected()));
         }
         let t_pub = publish(rt.ports, &world, &mut msg)?;
-        if let Some(w) = &rt.ports.wake {
-            let _ = w.notify();
+        if let Some(b) = &rt.ports.bell {
+            b.ring();
         }
         while tracks.len() >= 4 {
             tracks.pop_front();

@@ -237,7 +237,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         .create::<ipc::Service>()
         .map_err(|e| port_err("node", e))?;
     let names = ServiceNames::new(&cfg.run.run_id, n);
-    let ports = open_ports(&node, &names, n, mode)?;
+    let ports = open_ports(&node, &names, n, mode, &cfg.run.iox_root)?;
     events.send(&Event::Ports(ports.ids()));
 
     let (mut plant, mut recorder) = open_outputs(cfg)?;
@@ -447,8 +447,8 @@ fn shut_down(
         tick: ticks_done,
     };
     let _ = ports.control.send_copy(stop);
-    if let Some(w) = &ports.wake {
-        let _ = w.notify();
+    if let Some(b) = &ports.bell {
+        b.ring();
     }
     // A stalled agent must be able to see the stop.
     for a in &rt.agents {

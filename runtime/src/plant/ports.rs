@@ -36,7 +36,8 @@ pub(super) struct Ports {
     pub(super) commands: Vec<Subscriber<ipc::Service, CommandMsg, ()>>,
     /// `<run>/command/<i>` (named in intrusion reports).
     command_names: Vec<String>,
-    pub(super) wake: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
+    /// Realtime: rung after each world and the stop ([`ipc_types::bell`]).
+    pub(super) bell: Option<ipc_types::bell::Bell>,
 }
 
 pub(super) fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
@@ -48,6 +49,7 @@ pub(super) fn open_ports(
     names: &ServiceNames,
     n: usize,
     mode: Mode,
+    root: &std::path::Path,
 ) -> Result<Ports> {
     let port = PortName::new(PLANT_NODE).map_err(|e| port_err("port name", e))?;
     let world_svc = services::world(node, names)?;
@@ -67,13 +69,8 @@ pub(super) fn open_ports(
         );
         command_svcs.push(svc);
     }
-    let wake = if mode == Mode::Realtime {
-        let svc = services::wake(node, names)?;
-        Some(
-            svc.notifier_builder()
-                .create()
-                .map_err(|e| port_err(&names.wake(), e))?,
-        )
+    let bell = if mode == Mode::Realtime {
+        Some(ipc_types::bell::Bell::create(root)?)
     } else {
         None
     };
@@ -112,7 +109,7 @@ pub(super) fn open_ports(
         leader_svc,
         command_svcs,
         commands,
-        wake,
+        bell,
     })
 }
 
