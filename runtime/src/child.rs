@@ -13,7 +13,7 @@
 
 use std::fs::File;
 use std::io::BufRead;
-use std::os::fd::FromRawFd;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -247,10 +247,50 @@ pub fn send_signal(pid: u32, sig: i32) -> bool {
     unsafe { libc::kill(pid as libc::pid_t, sig) == 0 }
 }
 
+/// Watches one process through a pidfd (`pidfd_open(2)`): whether it has
+/// ended is one `poll(2)` with no wait, where [`pid_alive`] reads `/proc`
+/// (an open, a stat, up to five reads and a close: ~14 system calls, which
+/// cost 64 agents ~100 µs a tick on this project's VM). Falls back to
+/// [`pid_alive`] where pidfds are missing.
+#[derive(Debug)]
+pub struct Watch {
+    pid: u32,
+    fd: Option<OwnedFd>,
+}
+
+impl Watch {
+    pub fn new(pid: u32) -> Self {
+        // SAFETY: pidfd_open with plain integers; a non-negative result is
+        // a new descriptor that this process owns.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
+        let fd = (pid != 0 && fd >= 0).then(|| {
+            // SAFETY: a fresh descriptor, owned from here on.
+            unsafe { OwnedFd::from_raw_fd(fd as i32) }
+        });
+        Self { pid, fd }
+    }
+
+    /// True while the process runs (a zombie has ended).
+    pub fn alive(&self) -> bool {
+        let Some(fd) = &self.fd else {
+            return pid_alive(self.pid);
+        };
+        let mut p = libc::pollfd {
+            fd: fd.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, no wait.
+        let r = unsafe { libc::poll(&mut p, 1, 0) };
+        // A pidfd turns readable when its process ends.
+        !(r > 0 && p.revents != 0)
+    }
+}
+
 /// Periodic liveness check of the orchestrator (and the plant, for agents).
 pub struct Liveness {
     orchestrator: u32,
-    plant: Option<u32>,
+    plant: Option<Watch>,
     last: Instant,
     every: Duration,
 }
@@ -259,7 +299,7 @@ impl Liveness {
     pub fn new(cfg: &LaunchConfig) -> Self {
         Self {
             orchestrator: cfg.orchestrator_pid,
-            plant: (cfg.plant_pid != 0).then_some(cfg.plant_pid),
+            plant: (cfg.plant_pid != 0).then(|| Watch::new(cfg.plant_pid)),
             last: Instant::now(),
             every: Duration::from_millis(10),
         }
@@ -282,13 +322,16 @@ impl Liveness {
         if let Some(c) = stop_requested() {
             return Err(c);
         }
+        // The orchestrator is this process' parent: when it ends, this
+        // process is given another parent at once (before the orchestrator
+        // is even a zombie), so the parent's pid is the whole check.
         // SAFETY: getppid has no preconditions.
         let ppid = unsafe { libc::getppid() } as u32;
-        if self.orchestrator != 0 && (ppid != self.orchestrator || !pid_alive(self.orchestrator)) {
+        if self.orchestrator != 0 && ppid != self.orchestrator {
             return Err(StopCause::OrchestratorGone);
         }
-        if let Some(p) = self.plant {
-            if !pid_alive(p) {
+        if let Some(p) = &self.plant {
+            if !p.alive() {
                 return Err(StopCause::PlantGone);
             }
         }
@@ -299,6 +342,33 @@ impl Liveness {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_watch_sees_a_process_end() {
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .expect("sleep(1) starts");
+        let w = Watch::new(child.id());
+        assert!(w.fd.is_some(), "pidfd_open works here");
+        assert!(w.alive());
+        child.kill().expect("kill");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while w.alive() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert!(
+            !w.alive(),
+            "a killed (zombie, not yet reaped) child has ended"
+        );
+        let _ = child.wait();
+        assert!(!w.alive(), "and stays ended once reaped");
+        assert!(
+            !Watch::new(4_194_304 + 17).alive(),
+            "a free pid is not alive"
+        );
+        assert!(Watch::new(std::process::id()).alive());
+    }
 
     #[test]
     fn own_pid_is_alive_and_a_free_pid_is_not() {
