@@ -42,6 +42,19 @@ fn cpu_for(pin: Pin, slot: usize, n: usize) -> Option<usize> {
     pin.cpu(slot, n, online_cpus())
 }
 
+/// Why a measurement has no round trip: realtime, no measured tick had
+/// every command in before its deadline.
+fn no_round_trip(r: &BenchResult) -> String {
+    if r.mode == BenchMode::Realtime.label() {
+        format!(
+            "no tick had all {} commands in before its deadline ({} of {} ticks missed)",
+            r.agents, r.missed_deadlines, r.ticks
+        )
+    } else {
+        "no round trip was recorded".into()
+    }
+}
+
 /// Run one measurement; failures become a failed entry, never a panic.
 pub fn measure(m: &Measure) -> BenchResult {
     let mut r = BenchResult {
@@ -64,7 +77,7 @@ pub fn measure(m: &Measure) -> BenchResult {
     if m.transport == Transport::Iceoryx2 {
         match iox::measure(m, &mut r) {
             Ok(()) if r.round_trip_us.is_some() => r.status = "ok",
-            Ok(()) => r.error = Some("no round trip was recorded".into()),
+            Ok(()) => r.error = Some(no_round_trip(&r)),
             Err(e) => r.error = Some(format!("{e:#}")),
         }
         return r;
@@ -112,7 +125,7 @@ pub fn measure(m: &Measure) -> BenchResult {
             r.overruns = plant.overruns;
             r.loop_wall_s = plant.loop_s;
             if r.round_trip_us.is_none() {
-                r.error = Some("no round trip was recorded".into());
+                r.error = Some(no_round_trip(&r));
             } else if !r.leftover_files.is_empty() {
                 r.error = Some(format!(
                     "shared-memory files left behind: {:?}",

@@ -351,7 +351,20 @@ pub fn agent(cfg: &NodeConfig, i: usize) -> Result<NodeReport> {
             // A neighbour that already stopped (end of a realtime run) is not an error.
             let _ = send(fd, &est);
         }
-        send(plant, &cmd)?;
+        if let Err(e) = send(plant, &cmd) {
+            // The plant closed its end: the run is over (a realtime plant
+            // stops on its clock, not when this agent has answered; how
+            // the plant itself ended is its own report's and exit's).
+            if e.downcast_ref::<std::io::Error>().is_some_and(|io| {
+                matches!(
+                    io.kind(),
+                    std::io::ErrorKind::BrokenPipe | std::io::ErrorKind::ConnectionReset
+                )
+            }) {
+                return Ok(core.report());
+            }
+            return Err(e);
+        }
         core.after_send();
     }
 }
