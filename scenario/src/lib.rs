@@ -16,6 +16,7 @@ pub mod model;
 pub mod overrides;
 
 pub use diag::Excerpt;
+pub use file::deploy::{check_host_id, load_deployment, parse_deployment, Deployment, HostPlan};
 pub use file::{
     leader_accel_bound, DEFAULT_CONTROL, DEFAULT_DAMPING, DEFAULT_DELTA2, DEFAULT_DO,
     DEFAULT_FOLLOWER_RADIUS, DEFAULT_LAMBDA, DEFAULT_MASS, DEFAULT_OBSERVER, DEFAULT_RUNTIME,

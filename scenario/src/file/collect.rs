@@ -18,14 +18,14 @@ const MAX_ERRORS: usize = 50;
 
 /// What pass 2 found: the file's structs (of the file less the keys that
 /// had errors, if there were errors), the errors, and those keys.
-pub(super) struct Schema {
-    pub(super) file: Option<FileScenario>,
+pub(super) struct Schema<T = FileScenario> {
+    pub(super) file: Option<T>,
     pub(super) errors: Vec<ScenarioError>,
     pub(super) removed: Vec<String>,
 }
 
 /// Pass 2: the file's structs, and every schema error.
-pub(super) fn deserialize(ctx: &Ctx<'_>) -> Schema {
+pub(super) fn deserialize<T: serde::de::DeserializeOwned>(ctx: &Ctx<'_>) -> Schema<T> {
     let mut tree = match DeTable::parse(ctx.text) {
         Ok(t) => t,
         Err(e) => {

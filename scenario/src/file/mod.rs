@@ -54,6 +54,7 @@
 mod collect;
 mod ctx;
 mod defaults;
+pub(crate) mod deploy;
 mod disturbance;
 mod followers;
 mod gains;
@@ -110,19 +111,7 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError>
     // Pass 1: syntax, with spans.
     let doc = match toml_edit::Document::parse(text) {
         Ok(d) => d,
-        Err(e) => {
-            let span = e.span().unwrap_or(0..0);
-            let (line, column) = line_col(text, span.start);
-            return Err(ScenarioError::Syntax {
-                file: origin.to_string(),
-                line,
-                column,
-                field: "toml".to_string(),
-                message: format!("malformed TOML: {}", e.message().trim()),
-                help: None,
-                excerpt: Excerpt::of(text, span),
-            });
-        }
+        Err(e) => return Err(malformed(text, origin, &e)),
     };
     let ctx = Ctx {
         text,
@@ -159,6 +148,21 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError>
             }
             Err(collected(errors))
         }
+    }
+}
+
+/// Pass 1's error: malformed TOML, at its place in `text`.
+fn malformed(text: &str, origin: &str, e: &toml_edit::TomlError) -> ScenarioError {
+    let span = e.span().unwrap_or(0..0);
+    let (line, column) = line_col(text, span.start);
+    ScenarioError::Syntax {
+        file: origin.to_string(),
+        line,
+        column,
+        field: "toml".to_string(),
+        message: format!("malformed TOML: {}", e.message().trim()),
+        help: None,
+        excerpt: Excerpt::of(text, span),
     }
 }
 
