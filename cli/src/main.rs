@@ -15,6 +15,7 @@
 
 mod bench_cmd;
 mod help;
+mod hosts;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -58,6 +59,9 @@ enum Command {
     /// Run a scenario and write its run directory.
     #[command(after_help = help::UP.to_string() + help::EXIT_STATUS)]
     Up(UpArgs),
+    /// Run this host's followers of a run over several hosts (`up --deploy`):
+    /// connect to the plant's host, start the agents here, bridge them.
+    Join(hosts::JoinArgs),
     /// Measure the per-tick communication cost: iceoryx2 against Unix domain
     /// sockets and in-process threads, side by side, for several swarm sizes.
     #[command(after_help = help::BENCH.to_string() + help::EXIT_STATUS)]
@@ -233,6 +237,14 @@ struct UpArgs {
     /// to the normal policy and say so in their logs.
     #[arg(long, value_name = "1-98|off", value_parser = rt_priority, conflicts_with = "in_process")]
     rt_priority: Option<RtPriority>,
+    /// Run over several hosts: the deployment file (which followers run on
+    /// which host; the others join with `orchestrator join`).
+    #[arg(long, value_name = "FILE", conflicts_with = "in_process")]
+    deploy: Option<PathBuf>,
+    /// With --deploy: the Zenoh endpoint the other hosts connect to
+    /// (default tcp/127.0.0.1:7447).
+    #[arg(long, value_name = "tcp/HOST:PORT", requires = "deploy")]
+    listen: Option<String>,
     /// No progress bar and no summary on the terminal.
     #[arg(long, short)]
     quiet: bool,
@@ -381,6 +393,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Up(args) => up_command(args),
+        Command::Join(args) => hosts::join(args, &*stop_on_signals()?),
         Command::List(a) => introspect::list(a),
         Command::Echo(a) => introspect::echo(a),
         Command::Hz(a) => introspect::hz(a),
@@ -471,22 +484,25 @@ fn up_command(a: UpArgs) -> Result<ExitCode> {
             ModeArg::Realtime => Mode::Realtime,
         };
     }
+    let hosts = hosts::deployment(a.deploy, a.listen, &s)?;
     let default_dir = a.out.is_none();
     let dir = rundir::claim(a.out, &s.name)?;
     introspect::announce(&dir, default_dir, a.quiet)?;
     let seats = Seats {
         placement,
         rt_priority: a.rt_priority,
+        hosts,
     };
     up(&s, &dir, a.in_process, seats, !a.no_figures, a.quiet)
 }
 
 /// Where and how the processes of a multi-process run are scheduled
-/// (`None`: the runtime's defaults).
-#[derive(Debug, Clone, Copy)]
+/// (`None`: the runtime's defaults), and on which hosts.
+#[derive(Debug, Clone)]
 struct Seats {
     placement: Option<multiproc::Placement>,
     rt_priority: Option<RtPriority>,
+    hosts: Option<ipc_types::BridgeLaunch>,
 }
 
 fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
@@ -590,6 +606,7 @@ fn up_multi_process<'a>(
         Some(RtPriority::Off) => opts.rt_priority = None,
         Some(RtPriority::Level(p)) => opts.rt_priority = Some(p),
     }
+    opts.hosts = seats.hosts;
     let b = bar.clone();
     opts.progress = Some(Box::new(move |done, _| b.set_position(done)));
     opts.stop = Some(Arc::clone(stop));

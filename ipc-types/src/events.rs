@@ -315,6 +315,37 @@ pub enum AgentEvent {
     },
 }
 
+impl AgentEvent {
+    /// The follower the event is about, in the sender's words.
+    pub fn agent(&self) -> usize {
+        match self {
+            AgentEvent::Connected(c) => c.agent,
+            AgentEvent::Done { agent, .. }
+            | AgentEvent::Intrusion { agent, .. }
+            | AgentEvent::Error { agent, .. }
+            | AgentEvent::Note { agent, .. }
+            | AgentEvent::Status { agent, .. } => *agent,
+        }
+    }
+}
+
+/// The publishers a bridge opened on its host for a follower of another
+/// host: what that host's receivers accept for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RemotePorts {
+    pub agent: usize,
+    pub ports: crate::AgentPorts,
+}
+
+/// Events of the plant host's bridge (its other lines are the remote
+/// agents' [`AgentEvent`]s it relays).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BridgeEvent {
+    /// Its publishers for the remote followers (its first report): the
+    /// orchestrator passes them to the plant when a remote agent joins.
+    Ports(Vec<RemotePorts>),
+}
+
 /// Encode one event as a JSON line (with the trailing newline).
 pub fn to_line<T: Serialize>(ev: &T) -> String {
     let mut s = serde_json::to_string(ev).unwrap_or_else(|e| {

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::IpcError;
 
 /// Version of the launch/message protocol; a child refuses a different one.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// Where POSIX shared memory lives on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
@@ -171,6 +171,9 @@ pub enum Role {
     Plant,
     /// Follower with this 0-based index.
     Agent(u32),
+    /// The plant host's bridge to the other hosts of a deployment
+    /// ([`LaunchConfig::bridge`]).
+    Bridge,
 }
 
 /// The control law an agent process runs.
@@ -217,6 +220,17 @@ pub struct LaunchConfig {
     /// Agents: the plant's publishers, the only senders they accept on the
     /// plant's services (the plant's own: default, unused).
     pub plant_ports: crate::PlantPorts,
+    /// A run over several hosts: the deployment and where the plant host's
+    /// bridge listens (`None` for a run on one host).
+    pub bridge: Option<BridgeLaunch>,
+}
+
+/// What the plant host's bridge needs beyond the run itself.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BridgeLaunch {
+    pub deployment: scenario::Deployment,
+    /// The Zenoh endpoint it listens on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: String,
 }
 
 impl LaunchConfig {

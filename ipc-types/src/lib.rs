@@ -16,7 +16,7 @@ pub mod services;
 pub mod trust;
 
 pub use events::*;
-pub use launch::{LaunchConfig, LawChoice, Role, RunIds, PROTOCOL_VERSION};
+pub use launch::{BridgeLaunch, LaunchConfig, LawChoice, Role, RunIds, PROTOCOL_VERSION};
 pub use messages::*;
 pub use root::{RootError, RunRoot};
 pub use services::ServiceNames;

@@ -29,7 +29,7 @@
 //! The root also holds `run.json` ([`crate::introspect::RunRecord`]): where
 //! the run directory is, for `orchestrator list|echo|hz|logs`.
 
-mod children;
+pub mod children;
 mod collect;
 mod control;
 mod intrusion;
@@ -84,6 +84,10 @@ pub struct MultiOptions {
     pub rt_priority: Option<i32>,
     /// The agents' control law (the paper's; the bench's trivial one).
     pub law: ipc_types::LawChoice,
+    /// A run over several hosts: the deployment and the endpoint of the
+    /// plant host's bridge (the `bridge` executable, started beside the
+    /// plant; the other hosts join with `orchestrator join`).
+    pub hosts: Option<ipc_types::BridgeLaunch>,
 }
 
 impl MultiOptions {
@@ -99,6 +103,7 @@ impl MultiOptions {
                 .and_then(|v| Placement::parse(&v)),
             rt_priority: Some(runtime::sched::default_priority(mode)),
             law: ipc_types::LawChoice::Paper,
+            hosts: None,
         }
     }
 }
@@ -446,6 +451,19 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
     check_scenario(scenario)?;
     let (plant_exe, agent_exe) = find_binaries(opts.bin_dir.as_deref())?;
     let n = scenario.n_followers();
+    let bridge_exe = match &opts.hosts {
+        Some(h) if h.deployment.remote_hosts().next().is_some() => {
+            let p = plant_exe.with_file_name("bridge");
+            if !p.is_file() {
+                bail!(
+                    "{} not found (build it: cargo build --workspace)",
+                    p.display()
+                );
+            }
+            Some(p)
+        }
+        _ => None,
+    };
     let base = base_dir().context("the iceoryx2 base directory")?;
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
@@ -475,6 +493,7 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
         &run_ids,
         &plant_exe,
         &agent_exe,
+        bridge_exe.as_deref(),
         &log_dir,
         &interrupted,
         n,
@@ -489,8 +508,15 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
     let mut out = result?;
     out.swept_stale_runs = swept;
     out.leftovers = leftovers;
+    let bridged = bridged_links(scenario, opts.hosts.as_ref());
     // A file that cannot be written must not cost the summary.
-    if let Err(e) = write_connections(&opts.out_dir, &out.connections, &out.wiring, &out.run) {
+    if let Err(e) = write_connections(
+        &opts.out_dir,
+        &out.connections,
+        &out.wiring,
+        &out.run,
+        &bridged,
+    ) {
         out.output_errors.push(format!("{e:#}"));
     }
     Ok(out)
@@ -499,19 +525,50 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
 /// The file with the run's wiring, in the run directory.
 pub const CONNECTIONS_FILE: &str = "connections.json";
 
+/// `connections.json`'s `zenoh`: a run over several hosts, each follower's
+/// host and the estimate links (1-based) that go over Zenoh; `null` on one
+/// host.
+fn bridged_links(
+    scenario: &Scenario,
+    hosts: Option<&ipc_types::BridgeLaunch>,
+) -> serde_json::Value {
+    let Some(h) = hosts else {
+        return serde_json::Value::Null;
+    };
+    let d = &h.deployment;
+    let n = scenario.n_followers();
+    let links: Vec<_> = d
+        .crossing_links(&scenario.graph, n)
+        .into_iter()
+        .map(|(from, to)| serde_json::json!({ "from": from + 1, "to": to + 1 }))
+        .collect();
+    let hosts: serde_json::Map<String, serde_json::Value> = (0..n)
+        .map(|i| ((i + 1).to_string(), d.host_of(i).into()))
+        .collect();
+    serde_json::json!({
+        "listen": h.listen,
+        "plant_host": d.plant_host,
+        "follower_hosts": hosts,
+        "estimate_links": links,
+    })
+}
+
 /// `connections.json` in the run directory: the agents' own reports of what
-/// they opened and iceoryx2's listing of the run's services (the topology as
-/// it was really wired). Written atomically (readers see a whole file).
+/// they opened, iceoryx2's listing of the run's services on the plant's host
+/// (the topology as it was really wired) and what went over Zenoh
+/// ([`bridged_links`]). Written atomically (readers see a whole file).
 fn write_connections(
     dir: &Path,
     connections: &[AgentConnections],
     wiring: &[ServiceWiring],
     run: &RunIds,
+    bridged: &serde_json::Value,
 ) -> Result<()> {
     let v = serde_json::json!({
         "connections": connections,
         "iceoryx2_services": wiring,
         "iceoryx2": { "prefix": run.iox_prefix, "root": run.iox_root },
+        "zenoh": bridged,
     });
     let p = dir.join(CONNECTIONS_FILE);
     let tmp = dir.join(format!(".{CONNECTIONS_FILE}.tmp"));

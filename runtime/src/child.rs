@@ -127,6 +127,7 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
     let who = match cfg.role {
         ipc_types::Role::Plant => "plant".to_string(),
         ipc_types::Role::Agent(i) => ipc_types::agent_node_name(i as usize),
+        ipc_types::Role::Bridge => "bridge".to_string(),
     };
     crate::log::set_role(who);
     tracing::info!(
@@ -188,7 +189,7 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
 /// is still starting the others.
 pub fn enter_tick_loop(cfg: &LaunchConfig) {
     let seat = match cfg.role {
-        ipc_types::Role::Plant => sched::Seat::Plant,
+        ipc_types::Role::Plant | ipc_types::Role::Bridge => sched::Seat::Plant,
         ipc_types::Role::Agent(_) => sched::Seat::Agent,
     };
     let policy = sched::policy_for(cfg.mode, seat, cfg.rt_priority);

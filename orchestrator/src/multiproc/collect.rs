@@ -1,11 +1,20 @@
 //! What the supervisor gathers from its children's report lines.
 
 use ipc_types::{
-    AgentConnections, AgentEvent, AgentPorts, DeadAgent, InboxCounts, Intrusion, LinkAge,
+    AgentConnections, AgentEvent, AgentPorts, BridgeEvent, RemotePorts, DeadAgent, InboxCounts, Intrusion, LinkAge,
     LinkStaleness, Percentiles, PlantDone, PlantEvent, PlantStatus, RunNote, ServiceWiring,
 };
 use swarm::faultlog::FaultReport;
 use swarm::record::RunMetrics;
+
+/// What a line of the plant host's bridge was.
+pub(super) enum BridgeLine {
+    /// The bridge's publishers for the remote followers.
+    Ports(Vec<RemotePorts>),
+    /// Remote follower `i` connected.
+    Joined(usize),
+    Other,
+}
 
 /// Called with (ticks done, total ticks) as the plant progresses.
 pub(super) type Progress = Option<Box<dyn FnMut(u64, u64) + Send>>;
@@ -84,6 +93,40 @@ impl Collected {
                 None
             }
             Some(i) => self.agent_line(i, line, n),
+        }
+    }
+
+    /// A line of the plant host's bridge: its own publishers for the
+    /// followers on other hosts, or a report of a remote agent it relays.
+    /// A relayed report counts only for a follower `remote` says is on
+    /// another host (it cannot speak for a local one).
+    pub fn bridge_line(
+        &mut self,
+        line: &str,
+        n: usize,
+        remote: impl Fn(usize) -> bool,
+    ) -> BridgeLine {
+        if let Ok(BridgeEvent::Ports(ports)) = ipc_types::from_line::<BridgeEvent>(line) {
+            return BridgeLine::Ports(ports);
+        }
+        let agent = match ipc_types::from_line::<AgentEvent>(line) {
+            Ok(ev) => ev.agent(),
+            Err(e) => {
+                self.errors
+                    .push(format!("bridge: unreadable report ({e}): {}", line.trim()));
+                return BridgeLine::Other;
+            }
+        };
+        if !remote(agent) {
+            self.errors.push(format!(
+                "bridge: a report for follower {}, which is not on another host",
+                agent + 1
+            ));
+            return BridgeLine::Other;
+        }
+        match self.agent_line(agent, line, n) {
+            Some(_) => BridgeLine::Joined(agent),
+            None => BridgeLine::Other,
         }
     }
 

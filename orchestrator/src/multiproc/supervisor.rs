@@ -10,15 +10,15 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::{
-    AgentExit, LaunchConfig, LinkStaleness, PlantCommand, PlantDone, PlantEvent, PlantRequest,
-    Role, RunIds, RunNote, PROTOCOL_VERSION,
+    AgentExit, AgentPorts, BridgeEvent, BridgeLaunch, LaunchConfig, LinkStaleness, PlantCommand, PlantDone,
+    PlantEvent, PlantRequest, RemotePorts, Role, RunIds, RunNote, PROTOCOL_VERSION,
 };
 use scenario::Scenario;
 use swarm::faultlog::FaultReport;
 use swarm::record::RunMetrics;
 
 use super::children::{ChildProc, Exit, Line};
-use super::collect::Collected;
+use super::collect::{BridgeLine, Collected};
 use super::control::{plant_reply, LiveRun, Reply};
 use super::{MultiOptions, MultiOutcome, Placement, ProcessUsage, StopReason};
 use crate::live::{self, ControlServer};
@@ -31,6 +31,7 @@ pub(super) fn supervise(
     run_ids: &RunIds,
     plant_exe: &Path,
     agent_exe: &Path,
+    bridge_exe: Option<&Path>,
     log_dir: &Path,
     interrupted: &AtomicBool,
     n: usize,
@@ -39,9 +40,28 @@ pub(super) fn supervise(
     let (tx, rx) = crossbeam_channel::unbounded::<Line>();
     let mut launcher = Launcher::new(scenario, opts, run_ids, agent_exe, log_dir, tx);
     let plant = launcher.spawn_plant(plant_exe)?;
-    let early = launcher.await_plant_ports(&rx);
-    let procs = launcher.spawn_agents(plant, n)?;
-    let agent_pids: Vec<u32> = procs[1..].iter().map(|p| p.pid).collect();
+    let mut early = launcher.await_plant_ports(&rx);
+    let mut procs = vec![plant];
+    let mut slot_agent = vec![None];
+    let mut bridge = None;
+    if let (Some(exe), Some(hosts)) = (bridge_exe, &opts.hosts) {
+        procs.push(launcher.bridge(exe, hosts, procs.len())?);
+        slot_agent.push(None);
+        let slot = procs.len() - 1;
+        let (ports, lines) = await_bridge_ports(&rx, slot);
+        early.extend(lines);
+        bridge = Some(BridgeSlot { slot, ports });
+    }
+    launcher.spawn_agents(&mut procs, &mut slot_agent, n)?;
+    // Per follower; 0 for one on another host.
+    let agent_pids: Vec<u32> = (0..n)
+        .map(|i| {
+            slot_agent
+                .iter()
+                .position(|s| *s == Some(i))
+                .map_or(0, |slot| procs[slot].pid)
+        })
+        .collect();
     let control = match ControlServer::start(&opts.out_dir) {
         Ok(c) => Some(c),
         Err(e) => {
@@ -51,7 +71,8 @@ pub(super) fn supervise(
     };
     let mut sup = Supervisor {
         procs,
-        slot_agent: std::iter::once(None).chain((0..n).map(Some)).collect(),
+        slot_agent,
+        bridge,
         rx,
         launcher,
         control,
@@ -89,6 +110,8 @@ struct Launcher<'a> {
     agent_exe: &'a Path,
     log_dir: &'a Path,
     tx: Sender<Line>,
+    /// A run over several hosts.
+    hosts: Option<BridgeLaunch>,
 }
 
 impl<'a> Launcher<'a> {
@@ -121,6 +144,7 @@ impl<'a> Launcher<'a> {
             restart: false,
             law: opts.law,
             plant_ports: ipc_types::PlantPorts::default(),
+            bridge: None,
         };
         Launcher {
             base,
@@ -130,6 +154,7 @@ impl<'a> Launcher<'a> {
             agent_exe,
             log_dir,
             tx,
+            hosts: opts.hosts.clone(),
         }
     }
 
@@ -174,16 +199,37 @@ impl<'a> Launcher<'a> {
         other
     }
 
-    /// Agent i in slot 1 + i, after the plant.
-    fn spawn_agents(&mut self, plant: ChildProc, n: usize) -> Result<Vec<ChildProc>> {
-        let mut procs: Vec<ChildProc> = Vec::with_capacity(n + 1);
-        procs.push(plant);
+    /// The agents of the followers on this host, in order, after the
+    /// plant (and the bridge); `slot_agent` gets which follower each runs.
+    fn spawn_agents(
+        &mut self,
+        procs: &mut Vec<ChildProc>,
+        slot_agent: &mut Vec<Option<usize>>,
+        n: usize,
+    ) -> Result<()> {
+        let deployment = self.hosts.as_ref().map(|h| &h.deployment);
         for i in 0..n {
+            if deployment.is_some_and(|d| !d.on_plant_host(i)) {
+                continue;
+            }
             let name = ipc_types::agent_node_name(i);
             // On error, `procs` drop kills and reaps what was started.
-            procs.push(self.agent(&name, i, false, i + 1)?);
+            procs.push(self.agent(&name, i, false, procs.len())?);
+            slot_agent.push(Some(i));
         }
-        Ok(procs)
+        Ok(())
+    }
+
+    /// The plant host's bridge to the other hosts (`bridge::serve`).
+    fn bridge(&self, exe: &Path, hosts: &BridgeLaunch, slot: usize) -> Result<ChildProc> {
+        let cfg = LaunchConfig {
+            role: Role::Bridge,
+            plant_pid: self.plant_pid,
+            cpu: None,
+            bridge: Some(hosts.clone()),
+            ..self.base.clone()
+        };
+        ChildProc::spawn("bridge", exe, &cfg, self.log_dir, slot, self.tx.clone())
     }
 
     /// A process `name` for follower `i` in `slot` of the supervisor's list.
@@ -206,6 +252,38 @@ impl<'a> Launcher<'a> {
             self.tx.clone(),
         )
     }
+}
+
+/// Wait (bounded) for the publishers of the bridge in `slot`, its first
+/// report. Returns them (none if it failed) and the other lines meanwhile.
+fn await_bridge_ports(rx: &Receiver<Line>, slot: usize) -> (Vec<RemotePorts>, Vec<Line>) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut other = Vec::new();
+    while Instant::now() < deadline {
+        let Ok(line) = rx.recv_timeout(Duration::from_millis(20)) else {
+            continue;
+        };
+        if let Line::Text(s, text) = &line {
+            if *s == slot {
+                if let Ok(BridgeEvent::Ports(ports)) = ipc_types::from_line::<BridgeEvent>(text) {
+                    return (ports, other);
+                }
+            }
+        }
+        let eof = matches!(line, Line::Eof);
+        other.push(line);
+        if eof {
+            break;
+        }
+    }
+    (Vec::new(), other)
+}
+
+/// The plant host's bridge: its slot and its publishers for the remote
+/// followers (what the plant and the local agents accept for them).
+struct BridgeSlot {
+    slot: usize,
+    ports: Vec<RemotePorts>,
 }
 
 /// Why and since when the run stops, and how far the escalation went.
@@ -250,8 +328,11 @@ impl Shutdown {
 struct Supervisor<'a> {
     /// Slot 0: the plant; then the agents, restarts appended.
     procs: Vec<ChildProc>,
-    /// Which follower each slot of `procs` runs (None: the plant).
+    /// Which follower each slot of `procs` runs (None: the plant, the bridge).
     slot_agent: Vec<Option<usize>>,
+    /// A run over several hosts: the plant host's bridge, whose other lines
+    /// are the remote agents' reports.
+    bridge: Option<BridgeSlot>,
     rx: Receiver<Line>,
     launcher: Launcher<'a>,
     control: Option<ControlServer>,
@@ -337,28 +418,64 @@ impl Supervisor<'_> {
     /// A report line of the child in `slot`. An agent's report of its
     /// publishers goes to the plant with the pid this orchestrator spawned
     /// (the plant trusts nothing an agent says of itself over iceoryx2).
+    ///
+    /// A remote agent's report comes from the plant host's bridge; the
+    /// plant then gets the bridge's publishers for it and the bridge's pid.
     fn handle_line(&mut self, slot: usize, line: &str) {
+        if self.bridge.as_ref().is_some_and(|b| b.slot == slot) {
+            let hosts = self.opts.hosts.as_ref();
+            let remote = |i: usize| hosts.is_some_and(|h| !h.deployment.on_plant_host(i));
+            match self.col.bridge_line(line, self.n, remote) {
+                BridgeLine::Ports(p) => {
+                    if let Some(b) = self.bridge.as_mut() {
+                        b.ports = p;
+                    }
+                }
+                BridgeLine::Joined(i) => {
+                    let ports = self
+                        .bridge
+                        .as_ref()
+                        .and_then(|b| b.ports.iter().find(|p| p.agent == i))
+                        .map(|p| p.ports);
+                    match ports {
+                        Some(ports) => self.joined(i, slot, ports),
+                        None => self.col.errors.push(format!(
+                            "follower {}: the bridge reported no publishers for it",
+                            i + 1
+                        )),
+                    }
+                }
+                BridgeLine::Other => {}
+            }
+            return;
+        }
         let agent = self.slot_agent[slot];
         let joined = self
             .col
             .handle_line(agent, line, &mut self.opts.progress, self.n);
         if let (Some(ports), Some(agent)) = (joined, agent) {
-            // A request like any other: its answer is awaited by no one.
-            let req = PlantRequest {
-                id: self.next_request,
-                command: PlantCommand::Joined {
-                    agent,
-                    pid: self.procs[slot].pid,
-                    ports,
-                },
-            };
-            self.next_request += 1;
-            if !self.procs[0].send_line(&ipc_types::to_line(&req)) {
-                self.col.errors.push(format!(
-                    "follower {}: cannot tell the plant it joined",
-                    agent + 1
-                ));
-            }
+            self.joined(agent, slot, ports);
+        }
+    }
+
+    /// Tell the plant that follower `agent` joined, with the pid of the
+    /// process in `slot` and the publishers it accepts for it.
+    fn joined(&mut self, agent: usize, slot: usize, ports: AgentPorts) {
+        // A request like any other: its answer is awaited by no one.
+        let req = PlantRequest {
+            id: self.next_request,
+            command: PlantCommand::Joined {
+                agent,
+                pid: self.procs[slot].pid,
+                ports,
+            },
+        };
+        self.next_request += 1;
+        if !self.procs[0].send_line(&ipc_types::to_line(&req)) {
+            self.col.errors.push(format!(
+                "follower {}: cannot tell the plant it joined",
+                agent + 1
+            ));
         }
     }
 
@@ -382,6 +499,7 @@ impl Supervisor<'_> {
             &connections,
             &self.col.wiring,
             self.run_ids,
+            &super::bridged_links(self.scenario, self.opts.hosts.as_ref()),
         ) {
             eprintln!("warning: {e:#}");
         }

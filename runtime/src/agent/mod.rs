@@ -63,7 +63,7 @@ pub fn main() -> ExitCode {
     };
     let index = match cfg.role {
         Role::Agent(i) => i as usize,
-        Role::Plant => usize::MAX,
+        Role::Plant | Role::Bridge => usize::MAX,
     };
     let result = match cfg.law {
         LawChoice::Paper => run(&cfg, &mut events, ::control::Controller::new),

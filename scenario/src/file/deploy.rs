@@ -81,6 +81,20 @@ impl Deployment {
         self.hosts.iter().find(|h| h.id == id)
     }
 
+    /// The directed estimate links `(from, to)` (0-based) whose ends run on
+    /// different hosts: those a bridge carries.
+    pub fn crossing_links(&self, graph: &crate::Graph, n: usize) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        for to in 0..n {
+            for from in graph.neighbours(to) {
+                if self.host_of(from) != self.host_of(to) {
+                    out.push((from, to));
+                }
+            }
+        }
+        out
+    }
+
     /// The ids of every host, in file order (for messages).
     pub fn host_ids(&self) -> Vec<&str> {
         self.hosts.iter().map(|h| h.id.as_str()).collect()

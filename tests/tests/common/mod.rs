@@ -36,7 +36,7 @@ pub fn target_dir() -> PathBuf {
 /// The built `orchestrator` binary, with a clear error when it is missing.
 pub fn orchestrator_bin() -> PathBuf {
     let p = target_dir().join("orchestrator");
-    for b in ["orchestrator", "plant", "agent"] {
+    for b in ["orchestrator", "plant", "agent", "bridge"] {
         let q = target_dir().join(b);
         assert!(
             q.is_file(),
@@ -338,7 +338,7 @@ impl Orch {
         }
         for &k in &self.seen {
             let name = comm(k);
-            if alive(k) && (name == "plant" || name == "agent") {
+            if alive(k) && (name == "plant" || name == "agent" || name == "bridge") {
                 // SAFETY: a process this test's orchestrator started.
                 unsafe {
                     libc::kill(k as libc::pid_t, libc::SIGKILL);
@@ -372,6 +372,130 @@ impl Drop for Orch {
         wait_until(Duration::from_secs(2), || seen.iter().all(|&p| !alive(p)));
         remove_run_files(self.pid);
     }
+}
+
+/// A running `orchestrator join` (another "host": its own iceoryx2 root,
+/// `ss<its pid>x*`), with clean-up on drop like [`Orch`].
+pub struct Join {
+    child: Option<Child>,
+    pub pid: u32,
+    pub log: PathBuf,
+    seen: Vec<u32>,
+    status: Option<ExitStatus>,
+}
+
+impl Join {
+    /// `orchestrator join <scenario> --connect <endpoint> --host <host>
+    /// --out <out> <extra...>`.
+    pub fn start(scenario: &Path, endpoint: &str, host: &str, out: &Path, extra: &[&str]) -> Join {
+        std::fs::create_dir_all(out).expect("join out dir");
+        let log = out.with_extension("join.log");
+        let logf = File::create(&log).expect("log file");
+        let logf2 = logf.try_clone().expect("log file");
+        let child = Command::new(orchestrator_bin())
+            .arg("join")
+            .arg(scenario)
+            .args(["--connect", endpoint, "--host", host, "--wait", "20"])
+            .arg("--out")
+            .arg(out)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(logf))
+            .stderr(Stdio::from(logf2))
+            .spawn()
+            .expect("starting orchestrator join");
+        let pid = child.id();
+        Join {
+            child: Some(child),
+            pid,
+            log,
+            seen: Vec::new(),
+            status: None,
+        }
+    }
+
+    pub fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Remember its current children (the agents it started).
+    pub fn note_children(&mut self) {
+        for k in children_of(self.pid) {
+            if !self.seen.contains(&k) {
+                self.seen.push(k);
+            }
+        }
+    }
+
+    /// Wait until `n` agents of this join have been seen (true) or timeout.
+    pub fn wait_for_agents(&mut self, n: usize, timeout: Duration) -> bool {
+        wait_until(timeout, || {
+            self.note_children();
+            self.seen.iter().filter(|&&k| comm(k) == "agent").count() >= n
+        })
+    }
+
+    /// Wait for the exit (panics after `timeout`, killing everything).
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        if let Some(s) = self.status {
+            return s;
+        }
+        let t = Instant::now();
+        loop {
+            self.note_children();
+            let c = self.child.as_mut().expect("child");
+            if let Some(s) = c.try_wait().expect("try_wait") {
+                self.status = Some(s);
+                return s;
+            }
+            if t.elapsed() > timeout {
+                self.kill_all();
+                panic!(
+                    "join {} did not finish within {timeout:?}; its output:\n{}",
+                    self.pid,
+                    self.output()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The agents this join started (seen while waiting).
+    pub fn agents(&self) -> Vec<u32> {
+        self.seen.clone()
+    }
+
+    fn kill_all(&mut self) {
+        if let Some(c) = self.child.as_mut() {
+            if self.status.is_none() {
+                let _ = c.kill();
+                self.status = c.wait().ok();
+            }
+        }
+        for &k in &self.seen {
+            if alive(k) && comm(k) == "agent" {
+                // SAFETY: a process this test's join daemon started.
+                unsafe {
+                    libc::kill(k as libc::pid_t, libc::SIGKILL);
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Join {
+    fn drop(&mut self) {
+        self.kill_all();
+        let seen = self.seen.clone();
+        wait_until(Duration::from_secs(2), || seen.iter().all(|&p| !alive(p)));
+        remove_run_files(self.pid);
+    }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
+    l.local_addr().expect("local address").port()
 }
 
 /// pids from summary.json: (plant, agents).

@@ -1,0 +1,82 @@
+//! Zenoh key expressions of a run `R` (the plant host's run id):
+//!
+//! | key | payload | from → to |
+//! | --- | --- | --- |
+//! | `safeswarm/R/world`, `/leader`, `/control`, `/faults`, `/peers` | the iceoryx2 message | plant host → hosts with followers that read it |
+//! | `safeswarm/R/estimate/<i>` | `EstimateMsg` | follower i's host → hosts of its graph neighbours |
+//! | `safeswarm/R/command/<i>` | `CommandMsg` | follower i's host → plant host |
+//! | `safeswarm/R/event` | an agent's report line (JSON) | agents' hosts → plant host |
+//! | `safeswarm/R/done/<host>` | empty | a host whose agents have all exited |
+//! | `safeswarm/R/join` | queryable: `Hello` → `Grant` | joining host → plant host |
+//! | `safeswarm/R/alive` | liveliness token | plant host's bridge |
+//!
+//! Indices are 0-based, as in the iceoryx2 service names.
+
+/// The key expressions of one run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    base: String,
+}
+
+/// What a joining host asks, not knowing the run id yet.
+pub const ANY_JOIN: &str = "safeswarm/*/join";
+
+impl Keys {
+    pub fn new(run_id: &str) -> Self {
+        Keys {
+            base: format!("safeswarm/{run_id}"),
+        }
+    }
+    pub fn world(&self) -> String {
+        format!("{}/world", self.base)
+    }
+    pub fn leader(&self) -> String {
+        format!("{}/leader", self.base)
+    }
+    pub fn control(&self) -> String {
+        format!("{}/control", self.base)
+    }
+    pub fn faults(&self) -> String {
+        format!("{}/faults", self.base)
+    }
+    pub fn estimate(&self, i: usize) -> String {
+        format!("{}/estimate/{i}", self.base)
+    }
+    pub fn command(&self, i: usize) -> String {
+        format!("{}/command/{i}", self.base)
+    }
+    pub fn peers(&self) -> String {
+        format!("{}/peers", self.base)
+    }
+    pub fn event(&self) -> String {
+        format!("{}/event", self.base)
+    }
+    pub fn done(&self, host: &str) -> String {
+        format!("{}/done/{host}", self.base)
+    }
+    pub fn any_done(&self) -> String {
+        format!("{}/done/*", self.base)
+    }
+    pub fn join(&self) -> String {
+        format!("{}/join", self.base)
+    }
+    pub fn alive(&self) -> String {
+        format!("{}/alive", self.base)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_sit_under_the_run() {
+        let k = Keys::new("ss1x0000abcd");
+        assert_eq!(k.world(), "safeswarm/ss1x0000abcd/world");
+        assert_eq!(k.estimate(3), "safeswarm/ss1x0000abcd/estimate/3");
+        assert_eq!(k.done("lab2"), "safeswarm/ss1x0000abcd/done/lab2");
+        let any: zenoh::key_expr::KeyExpr = ANY_JOIN.try_into().expect("key");
+        let join: zenoh::key_expr::KeyExpr = k.join().try_into().expect("key");
+        assert!(any.intersects(&join));
+    }
+}

@@ -1,0 +1,147 @@
+//! A run over two "hosts" on one machine: `orchestrator up --deploy` (the
+//! plant's host `base`, followers 1 and 2) and an `orchestrator join`
+//! daemon (host `lab2`, followers 3 and 4), each with its own iceoryx2
+//! root, bridged by Zenoh over 127.0.0.1 only (no multicast scouting, no
+//! gossip).
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+
+const DEPLOY: &str = "plant = \"base\"\n\n[hosts.base]\n[hosts.lab2]\nfollowers = [3, 4]\n";
+
+#[test]
+fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let deploy = dir.path().join("deploy.toml");
+    std::fs::write(&deploy, DEPLOY).expect("deployment file");
+    let duration = "0.5";
+
+    let mut reference = Orch::up(
+        &paper(),
+        &dir.path().join("inproc"),
+        &["--in-process", "--duration", duration],
+    );
+    let st = reference.wait(Duration::from_secs(120));
+    assert!(st.success(), "{}", reference.output());
+
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let deploy_arg = deploy.to_string_lossy().to_string();
+    let mut o = Orch::up(
+        &paper(),
+        &dir.path().join("split"),
+        &[
+            "--mode",
+            "lockstep",
+            "--duration",
+            duration,
+            "--deploy",
+            &deploy_arg,
+            "--listen",
+            &endpoint,
+        ],
+    );
+    // A host with another scenario, and one the deployment does not name,
+    // are refused with the reason.
+    let mut other = Join::start(
+        &paper(),
+        &endpoint,
+        "lab2",
+        &dir.path().join("other"),
+        &["--duration", "0.6"],
+    );
+    let st = other.wait(Duration::from_secs(60));
+    assert_eq!(st.code(), Some(1), "{}", other.output());
+    assert!(
+        other.output().contains("holds a different scenario"),
+        "{}",
+        other.output()
+    );
+    let mut stranger = Join::start(
+        &paper(),
+        &endpoint,
+        "lab9",
+        &dir.path().join("stranger"),
+        &["--duration", duration],
+    );
+    let st = stranger.wait(Duration::from_secs(60));
+    assert_eq!(st.code(), Some(1), "{}", stranger.output());
+    assert!(
+        stranger
+            .output()
+            .contains("not in the run's deployment (hosts: base, lab2)"),
+        "{}",
+        stranger.output()
+    );
+
+    let mut join = Join::start(
+        &paper(),
+        &endpoint,
+        "lab2",
+        &dir.path().join("lab2"),
+        &["--duration", duration],
+    );
+    assert!(
+        join.wait_for_agents(2, Duration::from_secs(60)),
+        "the join did not start followers 3 and 4:\n{}",
+        join.output()
+    );
+    let st = o.wait(Duration::from_secs(240));
+    assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
+    let js = join.wait(Duration::from_secs(30));
+    assert!(js.success(), "{}", join.output());
+
+    let (a, b) = (reference.trajectory(), o.trajectory());
+    assert!(a.len() > 1000, "trajectory too short: {} bytes", a.len());
+    assert!(
+        a == b,
+        "trajectory.csv split over two hosts differs from --in-process"
+    );
+
+    let s = o.summary();
+    assert_eq!(s["ending"], "completed", "{s}");
+    let (plant, agents) = pids(&s);
+    assert_eq!(agents.len(), 4);
+    assert!(agents[0] > 0 && agents[1] > 0, "{agents:?}");
+    assert_eq!(&agents[2..], [0, 0], "followers 3, 4 run on the other host");
+
+    let text = std::fs::read_to_string(o.out.join("connections.json")).expect("connections.json");
+    let c: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    assert_eq!(c["zenoh"]["follower_hosts"]["3"], "lab2", "{c}");
+    assert_eq!(c["zenoh"]["follower_hosts"]["1"], "base", "{c}");
+    let links = c["zenoh"]["estimate_links"].as_array().expect("links");
+    assert!(!links.is_empty(), "{c}");
+    for l in links {
+        let (f, t) = (l["from"].as_u64(), l["to"].as_u64());
+        assert_ne!(
+            f.map(|x| x >= 3),
+            t.map(|x| x >= 3),
+            "a link within one host went over Zenoh: {l}"
+        );
+    }
+    // The remote agents' own reports came back through the bridge.
+    let reported: Vec<u64> = c["connections"]
+        .as_array()
+        .expect("connections")
+        .iter()
+        .filter_map(|x| x["agent"].as_u64())
+        .collect();
+    assert_eq!(reported, [0, 1, 2, 3], "{c}");
+
+    let mut run_pids = agents[..2].to_vec();
+    run_pids.push(plant);
+    o.assert_clean(&run_pids);
+    let remote = join.agents();
+    assert!(
+        wait_until(Duration::from_secs(3), || remote.iter().all(|&p| !alive(p))),
+        "agents of the other host still alive"
+    );
+    assert!(
+        run_files(join.pid).is_empty(),
+        "the other host's iceoryx2 files were left: {:?}",
+        run_files(join.pid)
+    );
+}
