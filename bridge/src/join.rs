@@ -11,8 +11,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::{ipc, NodeBuilder, NodeName, SignalHandlingMode};
-use ipc_types::root::{base_dir, sweep_dead_runs};
 use ipc_types::bell::Bell;
+use ipc_types::root::{base_dir, sweep_dead_runs};
 use ipc_types::{AgentEvent, LaunchConfig, Role, RunRoot, ServiceNames, PROTOCOL_VERSION};
 use orchestrator::multiproc::children::{ChildProc, Line};
 use scenario::Scenario;
@@ -72,6 +72,12 @@ pub fn run(
     let plan = Plan::new(sc, &b.deployment, &opts.host);
     let run_lost = Arc::new(AtomicBool::new(false));
     let _watch = watch_run(&session, &keys, Arc::clone(&run_lost))?;
+    // Withdrawn when this process ends, however: the run then knows.
+    let _here = session
+        .liveliness()
+        .declare_token(keys.host(&opts.host))
+        .wait()
+        .map_err(BridgeError::zenoh)?;
 
     let base = base_dir()?;
     let _ = sweep_dead_runs(&base);
@@ -86,7 +92,9 @@ pub fn run(
     let names = ServiceNames::new(&ids.run_id, sc.n_followers());
     let mut pump = Pump::open(&node, &names, &session, &keys, &plan)?;
     if launch.mode == scenario::Mode::Realtime {
-        pump.set_bell(Bell::create(&ids.iox_root).map_err(|e| BridgeError::Protocol(e.to_string()))?);
+        pump.set_bell(
+            Bell::create(&ids.iox_root).map_err(|e| BridgeError::Protocol(e.to_string()))?,
+        );
     }
 
     // This host's agents accept the plant's services from this bridge.
@@ -143,7 +151,9 @@ pub fn run(
             let _ = lines.put(text.trim_end().as_bytes().to_vec()).wait();
         }
     }
-    let _ = session.put(keys.done(&opts.host), Vec::<u8>::new()).wait();
+    let _ = session
+        .put(keys.done(&opts.host), opts.host.as_bytes().to_vec())
+        .wait();
     std::thread::sleep(Duration::from_millis(100));
     let outcome = JoinOutcome {
         run_id: grant.run_id.clone(),

@@ -6,9 +6,10 @@
 //! | `safeswarm/R/estimate/<i>` | `EstimateMsg` | follower i's host → hosts of its graph neighbours |
 //! | `safeswarm/R/command/<i>` | `CommandMsg` | follower i's host → plant host |
 //! | `safeswarm/R/event` | an agent's report line (JSON) | agents' hosts → plant host |
-//! | `safeswarm/R/done/<host>` | empty | a host whose agents have all exited |
+//! | `safeswarm/R/done/<host>` | the host id | a host whose agents have all exited |
 //! | `safeswarm/R/join` | queryable: `Hello` → `Grant` | joining host → plant host |
 //! | `safeswarm/R/alive` | liveliness token | plant host's bridge |
+//! | `safeswarm/R/host/<host>` | liveliness token | a joined host's daemon |
 //!
 //! Indices are 0-based, as in the iceoryx2 service names.
 
@@ -62,6 +63,13 @@ impl Keys {
     }
     pub fn alive(&self) -> String {
         format!("{}/alive", self.base)
+    }
+    /// A joined host's liveliness token.
+    pub fn host(&self, host: &str) -> String {
+        format!("{}/host/{host}", self.base)
+    }
+    pub fn any_host(&self) -> String {
+        format!("{}/host/*", self.base)
     }
 }
 

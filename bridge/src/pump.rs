@@ -439,3 +439,30 @@ fn policy_for_every_thread(cfg: &LaunchConfig) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_peer_announcement_names_the_publisher_this_host_accepts() {
+        let table: PeerTable = Rc::new(RefCell::new(vec![PortId(7), PortId::default()]));
+        let rewrite = announce_here(&table);
+        let mut m = PeerMsg {
+            agent: 0,
+            estimate: PortId(99).words(),
+            ..Default::default()
+        };
+        rewrite(&mut m);
+        assert_eq!(PortId::from_words(m.estimate), PortId(7));
+        // Learnt later (a local agent connected): the table's newest entry.
+        table.borrow_mut()[1] = PortId(8);
+        m.agent = 1;
+        rewrite(&mut m);
+        assert_eq!(PortId::from_words(m.estimate), PortId(8));
+        // A follower the run does not have: nobody.
+        m.agent = 5;
+        rewrite(&mut m);
+        assert_eq!(PortId::from_words(m.estimate), PortId::default());
+    }
+}

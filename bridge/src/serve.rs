@@ -21,6 +21,7 @@ use iceoryx2::prelude::{ipc, NodeBuilder, NodeName, SignalHandlingMode};
 use ipc_types::{AgentPorts, BridgeEvent, LaunchConfig, RemotePorts, ServiceNames};
 use runtime::child::{self, EventWriter, Liveness};
 use zenoh::query::Query;
+use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::keys::Keys;
@@ -73,6 +74,8 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
     let _lines = subscribe(&session, keys.event(), 0, line_tx)?;
     let (done_tx, done_rx) = crossbeam_channel::unbounded();
     let _done = subscribe(&session, keys.any_done(), 0, done_tx)?;
+    let (gone_tx, gone_rx) = crossbeam_channel::unbounded();
+    let _gone = watch_hosts(&session, &keys, gone_tx)?;
 
     let node = NodeBuilder::new()
         .name(&NodeName::new(BRIDGE_NODE).map_err(|e| BridgeError::iox("node name", e))?)
@@ -83,10 +86,14 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
     let names = ServiceNames::new(&cfg.run.run_id, sc.n_followers());
     let plan = Plan::new(sc, &b.deployment, &b.deployment.plant_host);
     let mut pump = Pump::open(&node, &names, &session, &keys, &plan)?;
-    events.send(&BridgeEvent::Ports(remote_ports(&pump, &plan, sc.n_followers())));
+    events.send(&BridgeEvent::Ports(remote_ports(
+        &pump,
+        &plan,
+        sc.n_followers(),
+    )));
 
     let remote_hosts = b.deployment.remote_hosts().count();
-    let mut done_hosts = 0;
+    let mut done_hosts: Vec<String> = Vec::new();
     let mut live = Liveness::new(cfg);
     let mut ending: Option<Instant> = None;
     loop {
@@ -94,14 +101,21 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
         while let Ok((_, line)) = line_rx.try_recv() {
             relay_line(events, &line);
         }
-        while done_rx.try_recv().is_ok() {
-            done_hosts += 1;
+        while let Ok((_, host)) = done_rx.try_recv() {
+            done_hosts.push(String::from_utf8_lossy(&host).into_owned());
+        }
+        while let Ok(host) = gone_rx.try_recv() {
+            if !done_hosts.contains(&host) {
+                tracing::warn!("host `{host}` left the run before its agents were done");
+                events.send(&BridgeEvent::HostLost { host: host.clone() });
+                done_hosts.push(host);
+            }
         }
         if ending.is_none() && live.check().is_err() {
             ending = Some(Instant::now());
         }
         if let Some(t) = ending {
-            if done_hosts >= remote_hosts || t.elapsed() > GRACE {
+            if done_hosts.len() >= remote_hosts || t.elapsed() > GRACE {
                 break;
             }
         }
@@ -125,6 +139,27 @@ fn remote_ports(pump: &Pump, plan: &Plan, n: usize) -> Vec<RemotePorts> {
             },
         })
         .collect()
+}
+
+/// The id of each joined host whose liveliness token goes away (its daemon
+/// ended or its link broke), on `tx`.
+fn watch_hosts(
+    session: &Session,
+    keys: &Keys,
+    tx: crossbeam_channel::Sender<String>,
+) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
+    session
+        .liveliness()
+        .declare_subscriber(keys.any_host())
+        .callback(move |s| {
+            if s.kind() == SampleKind::Delete {
+                if let Some(host) = s.key_expr().as_str().rsplit('/').next() {
+                    let _ = tx.send(host.to_string());
+                }
+            }
+        })
+        .wait()
+        .map_err(BridgeError::zenoh)
 }
 
 /// A remote agent's report line, on this process's report channel.

@@ -3,9 +3,7 @@
 //! version), so the layout is the same; a payload of another length is
 //! refused.
 
-use ipc_types::{
-    CommandMsg, ControlMsg, EstimateMsg, LeaderMsg, LinkFaultMsg, PeerMsg, WorldMsg,
-};
+use ipc_types::{CommandMsg, ControlMsg, EstimateMsg, LeaderMsg, LinkFaultMsg, PeerMsg, WorldMsg};
 
 /// A `repr(C)` message of plain data (integers and f64, for which every
 /// bit pattern is a valid value).

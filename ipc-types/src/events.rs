@@ -170,6 +170,9 @@ pub enum PlantCommand {
         pid: u32,
         ports: crate::AgentPorts,
     },
+    /// Follower `agent`'s process is out of reach (its host left the run):
+    /// dead from now on, reported as a live kill.
+    Lost { agent: usize, reason: String },
 }
 
 /// Orchestrator → plant: one [`PlantCommand`], numbered; the plant answers
@@ -344,6 +347,9 @@ pub enum BridgeEvent {
     /// Its publishers for the remote followers (its first report): the
     /// orchestrator passes them to the plant when a remote agent joins.
     Ports(Vec<RemotePorts>),
+    /// Host `host` went away (its daemon or its link) before its agents
+    /// were done: they are dead.
+    HostLost { host: String },
 }
 
 /// Encode one event as a JSON line (with the trailing newline).

@@ -103,6 +103,13 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
 
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
+    // Every receiver accepted the bridges' publishers for the followers of
+    // the other host (and dropped nothing): no intrusion on either host.
+    let faults = s["faults"].as_array().expect("faults");
+    assert!(
+        faults.iter().all(|f| f["kind"] != "intrusion"),
+        "{faults:?}"
+    );
     let (plant, agents) = pids(&s);
     assert_eq!(agents.len(), 4);
     assert!(agents[0] > 0 && agents[1] > 0, "{agents:?}");
@@ -143,5 +150,94 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
         run_files(join.pid).is_empty(),
         "the other host's iceoryx2 files were left: {:?}",
         run_files(join.pid)
+    );
+}
+
+/// Realtime over two hosts: the joining host's agents wait on that host's
+/// own tick bell (rung by its bridge). Killing the joining host's daemon
+/// mid-run makes followers 3 and 4 dead (live `kill` faults, the plant's
+/// safety kept for the others), the run completes with exit 0, and no
+/// process of either host is left.
+#[test]
+fn realtime_split_and_a_vanished_host_is_its_agents_deaths() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let deploy = dir.path().join("deploy.toml");
+    std::fs::write(&deploy, DEPLOY).expect("deployment file");
+    let deploy_arg = deploy.to_string_lossy().to_string();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let duration = "4";
+    let mut o = Orch::up(
+        &paper(),
+        &dir.path().join("rt"),
+        &[
+            "--mode",
+            "realtime",
+            "--duration",
+            duration,
+            "--deploy",
+            &deploy_arg,
+            "--listen",
+            &endpoint,
+        ],
+    );
+    let mut join = Join::start(
+        &paper(),
+        &endpoint,
+        "lab2",
+        &dir.path().join("lab2"),
+        &["--duration", duration],
+    );
+    assert!(
+        join.wait_for_agents(2, Duration::from_secs(30)),
+        "the join did not start followers 3 and 4:\n{}",
+        join.output()
+    );
+    // Tick 0 has started (the first connections.json is written then)
+    // with every follower connected; let the remote agents fly a while.
+    let wiring = o.out.join("connections.json");
+    assert!(
+        wait_until(Duration::from_secs(20), || wiring.exists()),
+        "the run did not start:\n{}\njoin:\n{}",
+        o.output(),
+        join.output()
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    // SAFETY: the join daemon this test started.
+    unsafe {
+        libc::kill(join.pid as libc::pid_t, libc::SIGKILL);
+    }
+    let st = o.wait(Duration::from_secs(60));
+    assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
+
+    let s = o.summary();
+    assert_eq!(s["ending"], "completed", "{s}");
+    let dead: Vec<u64> = s["dead_agents"]
+        .as_array()
+        .expect("dead_agents")
+        .iter()
+        .filter_map(|d| d["agent"].as_u64())
+        .collect();
+    assert_eq!(dead, [2, 3], "followers 3 and 4 dead, no other: {s}");
+    let kills: Vec<&serde_json::Value> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .filter(|f| f["kind"] == "kill")
+        .collect();
+    assert_eq!(kills.len(), 2, "{kills:?}");
+    for f in &kills {
+        assert_eq!(f["source"], "live", "{f}");
+        assert!(f["min_h_live"].as_f64().is_some_and(|h| h > 0.0), "{f}");
+    }
+
+    let (plant, agents) = pids(&s);
+    let mut run_pids = agents[..2].to_vec();
+    run_pids.push(plant);
+    o.assert_clean(&run_pids);
+    let remote = join.agents();
+    assert!(
+        wait_until(Duration::from_secs(5), || remote.iter().all(|&p| !alive(p))),
+        "agents of the vanished host still alive"
     );
 }

@@ -1,8 +1,9 @@
 //! What the supervisor gathers from its children's report lines.
 
 use ipc_types::{
-    AgentConnections, AgentEvent, AgentPorts, BridgeEvent, RemotePorts, DeadAgent, InboxCounts, Intrusion, LinkAge,
-    LinkStaleness, Percentiles, PlantDone, PlantEvent, PlantStatus, RunNote, ServiceWiring,
+    AgentConnections, AgentEvent, AgentPorts, BridgeEvent, DeadAgent, InboxCounts, Intrusion,
+    LinkAge, LinkStaleness, Percentiles, PlantDone, PlantEvent, PlantStatus, RemotePorts, RunNote,
+    ServiceWiring,
 };
 use swarm::faultlog::FaultReport;
 use swarm::record::RunMetrics;
@@ -13,6 +14,8 @@ pub(super) enum BridgeLine {
     Ports(Vec<RemotePorts>),
     /// Remote follower `i` connected.
     Joined(usize),
+    /// A host went away: its followers are dead.
+    HostLost(String),
     Other,
 }
 
@@ -106,8 +109,10 @@ impl Collected {
         n: usize,
         remote: impl Fn(usize) -> bool,
     ) -> BridgeLine {
-        if let Ok(BridgeEvent::Ports(ports)) = ipc_types::from_line::<BridgeEvent>(line) {
-            return BridgeLine::Ports(ports);
+        match ipc_types::from_line::<BridgeEvent>(line) {
+            Ok(BridgeEvent::Ports(ports)) => return BridgeLine::Ports(ports),
+            Ok(BridgeEvent::HostLost { host }) => return BridgeLine::HostLost(host),
+            Err(_) => {}
         }
         let agent = match ipc_types::from_line::<AgentEvent>(line) {
             Ok(ev) => ev.agent(),

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::{
-    AgentExit, AgentPorts, BridgeEvent, BridgeLaunch, LaunchConfig, LinkStaleness, PlantCommand, PlantDone,
-    PlantEvent, PlantRequest, RemotePorts, Role, RunIds, RunNote, PROTOCOL_VERSION,
+    AgentExit, AgentPorts, BridgeEvent, BridgeLaunch, LaunchConfig, LinkStaleness, PlantCommand,
+    PlantDone, PlantEvent, PlantRequest, RemotePorts, Role, RunIds, RunNote, PROTOCOL_VERSION,
 };
 use scenario::Scenario;
 use swarm::faultlog::FaultReport;
@@ -445,6 +445,7 @@ impl Supervisor<'_> {
                         )),
                     }
                 }
+                BridgeLine::HostLost(host) => self.host_lost(&host),
                 BridgeLine::Other => {}
             }
             return;
@@ -458,23 +459,40 @@ impl Supervisor<'_> {
         }
     }
 
+    /// Host `host` left the run: the plant declares its followers dead.
+    fn host_lost(&mut self, host: &str) {
+        let Some(h) = self.opts.hosts.as_ref() else {
+            return;
+        };
+        let lost: Vec<usize> = (0..self.n)
+            .filter(|&i| h.deployment.host_of(i) == host)
+            .collect();
+        for agent in lost {
+            let reason = format!("host `{host}` left the run");
+            self.tell_plant(PlantCommand::Lost { agent, reason }, agent);
+        }
+    }
+
     /// Tell the plant that follower `agent` joined, with the pid of the
     /// process in `slot` and the publishers it accepts for it.
     fn joined(&mut self, agent: usize, slot: usize, ports: AgentPorts) {
-        // A request like any other: its answer is awaited by no one.
+        let pid = self.procs[slot].pid;
+        self.tell_plant(PlantCommand::Joined { agent, pid, ports }, agent);
+    }
+
+    /// A request about follower `agent` like any other: its answer is
+    /// awaited by no one.
+    fn tell_plant(&mut self, command: PlantCommand, agent: usize) {
         let req = PlantRequest {
             id: self.next_request,
-            command: PlantCommand::Joined {
-                agent,
-                pid: self.procs[slot].pid,
-                ports,
-            },
+            command,
         };
         self.next_request += 1;
         if !self.procs[0].send_line(&ipc_types::to_line(&req)) {
             self.col.errors.push(format!(
-                "follower {}: cannot tell the plant it joined",
-                agent + 1
+                "follower {}: cannot tell the plant {:?}",
+                agent + 1,
+                req.command
             ));
         }
     }

@@ -357,6 +357,13 @@ impl Rt<'_> {
                 a.kill_notice = Some((pid, at_ns));
                 Ok(format!("kill of pid {pid} noted"))
             }
+            PlantCommand::Lost { agent, reason } => {
+                if agent >= self.agents.len() {
+                    return Err(format!("no follower {}", agent + 1));
+                }
+                self.declare_dead(agent, k, reason.clone(), true, tracks);
+                Ok(format!("follower {} dead: {reason}", agent + 1))
+            }
             PlantCommand::Joined { agent, pid, ports } => match self.agents.get_mut(agent) {
                 Some(a) if a.restarting.is_some() => {
                     a.joined = Some((pid, ports));
