@@ -33,6 +33,7 @@ pub mod children;
 mod collect;
 mod control;
 mod intrusion;
+mod launcher;
 mod supervisor;
 
 use std::io::Write;
