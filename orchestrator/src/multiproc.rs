@@ -144,6 +144,10 @@ pub struct ProcessUsage {
 /// Everything a multi-process run produced (what `summary.json` needs).
 #[derive(Debug, Clone)]
 pub struct MultiOutcome {
+    /// A run over several hosts: the plant host's bridge's publishers for
+    /// each remote follower (what the plant and the local agents accepted
+    /// for it).
+    pub bridge_ports: Vec<ipc_types::RemotePorts>,
     /// The plant's metrics; `None` only if the plant died before reporting
     /// (then `trajectory.csv` ends at the plant's last flush and `stop`
     /// says why).
@@ -509,7 +513,7 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
     let mut out = result?;
     out.swept_stale_runs = swept;
     out.leftovers = leftovers;
-    let bridged = bridged_links(scenario, opts.hosts.as_ref());
+    let bridged = bridged_links(scenario, opts.hosts.as_ref(), &out.bridge_ports);
     // A file that cannot be written must not cost the summary.
     if let Err(e) = write_connections(
         &opts.out_dir,
@@ -527,11 +531,13 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
 pub const CONNECTIONS_FILE: &str = "connections.json";
 
 /// `connections.json`'s `zenoh`: a run over several hosts, each follower's
-/// host and the estimate links (1-based) that go over Zenoh; `null` on one
-/// host.
+/// host, the estimate links (1-based) that go over Zenoh and, per remote
+/// follower, the publishers the plant's host accepted for it (`stand_ins`,
+/// its bridge's); `null` on one host.
 fn bridged_links(
     scenario: &Scenario,
     hosts: Option<&ipc_types::BridgeLaunch>,
+    stand_ins: &[ipc_types::RemotePorts],
 ) -> serde_json::Value {
     let Some(h) = hosts else {
         return serde_json::Value::Null;
@@ -546,11 +552,16 @@ fn bridged_links(
     let hosts: serde_json::Map<String, serde_json::Value> = (0..n)
         .map(|i| ((i + 1).to_string(), d.host_of(i).into()))
         .collect();
+    let stand_ins: serde_json::Map<String, serde_json::Value> = stand_ins
+        .iter()
+        .map(|r| ((r.agent + 1).to_string(), serde_json::json!(r.ports)))
+        .collect();
     serde_json::json!({
         "listen": h.listen,
         "plant_host": d.plant_host,
         "follower_hosts": hosts,
         "estimate_links": links,
+        "stand_ins": stand_ins,
     })
 }
 

@@ -129,6 +129,19 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
             "a link within one host went over Zenoh: {l}"
         );
     }
+    // The plant's host accepted followers 3 and 4's estimates and commands
+    // from its bridge, not from the publishers the agents reported on
+    // their own host.
+    for (f, i) in [("3", 2), ("4", 3)] {
+        let stand_in = &c["zenoh"]["stand_ins"][f];
+        let own = &c["connections"][i]["ports"];
+        for port in ["estimate", "command"] {
+            let id = stand_in[port].as_str().expect("an id");
+            assert_ne!(id, "0".repeat(32), "{c}");
+            assert_ne!(stand_in[port], own[port], "{c}");
+        }
+    }
+    assert!(c["zenoh"]["stand_ins"]["1"].is_null(), "{c}");
     // The remote agents' own reports came back through the bridge.
     let reported: Vec<u64> = c["connections"]
         .as_array()

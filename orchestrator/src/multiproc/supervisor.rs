@@ -330,7 +330,11 @@ impl Supervisor<'_> {
             &connections,
             &self.col.wiring,
             self.run_ids,
-            &super::bridged_links(self.scenario, self.opts.hosts.as_ref()),
+            &super::bridged_links(
+                self.scenario,
+                self.opts.hosts.as_ref(),
+                self.bridge.as_ref().map_or(&[], |b| &b.ports),
+            ),
         ) {
             eprintln!("warning: {e:#}");
         }
@@ -530,6 +534,7 @@ impl Supervisor<'_> {
         };
         let status_missed = col.plant_status.as_ref().map_or(0, |s| s.missed_ticks);
         MultiOutcome {
+            bridge_ports: self.bridge.take().map(|b| b.ports).unwrap_or_default(),
             metrics: d.map(|d| d.metrics.clone()),
             plant_pid: self.launcher.plant_pid,
             agent_pids,
