@@ -221,7 +221,8 @@ pub struct LaunchConfig {
     /// plant's services (the plant's own: default, unused).
     pub plant_ports: crate::PlantPorts,
     /// A run over several hosts: the deployment and where the plant host's
-    /// bridge listens (`None` for a run on one host).
+    /// bridge listens (`None` for a run on one host); the plant learns from
+    /// it which followers are on other hosts.
     pub bridge: Option<BridgeLaunch>,
 }
 

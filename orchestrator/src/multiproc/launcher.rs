@@ -61,7 +61,8 @@ impl<'a> Launcher<'a> {
             restart: false,
             law: opts.law,
             plant_ports: ipc_types::PlantPorts::default(),
-            bridge: None,
+            // The plant learns which followers are remote (never signalled).
+            bridge: opts.hosts.clone(),
         };
         Launcher {
             base,

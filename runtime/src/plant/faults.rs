@@ -488,8 +488,8 @@ impl Rt<'_> {
             match tr.action {
                 Action::Kill(agent) if !self.agents[agent].dead => {
                     let pid = self.agents[agent].pid;
-                    child::send_signal(pid, libc::SIGKILL);
-                    if lockstep {
+                    let sent = self.agents[agent].signal(libc::SIGKILL);
+                    if lockstep && sent {
                         // It must not see world k: wait until it is gone.
                         wait_for(Duration::from_secs(2), || !child::pid_alive(pid));
                     }
@@ -500,8 +500,8 @@ impl Rt<'_> {
                 }
                 Action::Stall(agent) if !self.agents[agent].dead => {
                     let pid = self.agents[agent].pid;
-                    child::send_signal(pid, libc::SIGSTOP);
-                    if lockstep {
+                    let sent = self.agents[agent].signal(libc::SIGSTOP);
+                    if lockstep && sent {
                         wait_for(Duration::from_secs(2), || {
                             !matches!(child::proc_state(pid), Some('R' | 'S' | 'D'))
                         });
@@ -524,7 +524,7 @@ impl Rt<'_> {
                         if lockstep {
                             self.faults.resume_after_publish.push(agent);
                         } else {
-                            child::send_signal(a.pid, libc::SIGCONT);
+                            a.signal(libc::SIGCONT);
                         }
                     }
                 }
@@ -550,7 +550,7 @@ impl Rt<'_> {
     /// whose newest world is now `k`.
     pub(super) fn after_publish(&mut self) {
         for i in std::mem::take(&mut self.faults.resume_after_publish) {
-            child::send_signal(self.agents[i].pid, libc::SIGCONT);
+            self.agents[i].signal(libc::SIGCONT);
         }
     }
 }

@@ -219,9 +219,12 @@ pub(super) fn lockstep(
                         rt.declare_dead(i, k, "process gone".into(), true, &mut tracks);
                     } else if backoff.elapsed() > timeout {
                         // Fenced: it must not come back with stale state.
-                        child::send_signal(pid, libc::SIGKILL);
-                        let reason =
-                            format!("no command for {} ms; killed (fenced)", timeout.as_millis());
+                        let fenced = if rt.agents[i].signal(libc::SIGKILL) {
+                            "killed (fenced)"
+                        } else {
+                            "given up on"
+                        };
+                        let reason = format!("no command for {} ms; {fenced}", timeout.as_millis());
                         rt.declare_dead(i, k, reason, true, &mut tracks);
                     }
                 }

@@ -141,6 +141,10 @@ struct TickTrack {
 struct AgentState {
     /// The pid the orchestrator spawned ([`PlantCommand::Joined`]).
     pid: u32,
+    /// On another host ([`LaunchConfig::bridge`]): `pid` is the bridge that
+    /// stands for it here, which is never signalled (it carries the other
+    /// remote agents too).
+    remote: bool,
     /// Its publishers: commands from any other are dropped.
     ports: AgentPorts,
     /// A restarted process has joined: (pid, publishers), taken at the next tick.
@@ -168,6 +172,12 @@ struct AgentState {
 }
 
 impl AgentState {
+    /// Send `sig` to the agent's process; false if not sent (a remote
+    /// agent, or no such process).
+    fn signal(&self, sig: i32) -> bool {
+        !self.remote && child::send_signal(self.pid, sig)
+    }
+
     /// The plant waits for (lockstep) / expects (realtime) a command of this agent.
     fn expected(&self) -> bool {
         !self.dead && !self.stalled
@@ -248,7 +258,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         cfg,
         iox: &iox,
         ports: &ports,
-        agents: new_agents(&setup.joined),
+        agents: new_agents(&setup.joined, cfg),
         stats: Stats::new(n)?,
         faults: Faults::new(sc),
         events,
@@ -392,11 +402,18 @@ fn wait_for_agents(ports: &Ports, sc: &scenario::Scenario, live: &mut Liveness) 
 }
 
 /// The agents as the orchestrator announced them.
-fn new_agents(joined: &[Option<(u32, AgentPorts)>]) -> Vec<AgentState> {
+fn new_agents(joined: &[Option<(u32, AgentPorts)>], cfg: &LaunchConfig) -> Vec<AgentState> {
+    let remote = |i: usize| {
+        cfg.bridge
+            .as_ref()
+            .is_some_and(|b| !b.deployment.on_plant_host(i))
+    };
     joined
         .iter()
-        .map(|r| AgentState {
+        .enumerate()
+        .map(|(i, r)| AgentState {
             pid: r.map(|(pid, _)| pid).unwrap_or(0),
+            remote: remote(i),
             ports: r.map(|(_, p)| p).unwrap_or_default(),
             joined: None,
             dead: false,
@@ -453,7 +470,7 @@ fn shut_down(
     // A stalled agent must be able to see the stop.
     for a in &rt.agents {
         if a.stalled && !a.dead {
-            child::send_signal(a.pid, libc::SIGCONT);
+            a.signal(libc::SIGCONT);
         }
     }
     let (metrics, mcap) = recorder.finish()?;
