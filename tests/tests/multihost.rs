@@ -173,19 +173,45 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
 /// process of either host is left.
 #[test]
 fn realtime_split_and_a_vanished_host_is_its_agents_deaths() {
+    let s = vanished_host("realtime", "4");
+    for d in s["dead_agents"].as_array().expect("dead_agents") {
+        assert!(
+            d["reason"] == "host `lab2` left the run",
+            "the host's loss, not a timeout: {d}"
+        );
+    }
+}
+
+/// The same in lockstep: the plant, waiting inside the tick, gives the
+/// vanished host's followers up after its usual timeout, without
+/// signalling the bridge that stands for them (which carries on).
+#[test]
+fn lockstep_split_and_a_vanished_host_is_its_agents_deaths() {
+    // 20 s of simulated time: still flying when the host goes (~0.3 s of
+    // wall time per simulated second here).
+    let s = vanished_host("lockstep", "20");
+    for d in s["dead_agents"].as_array().expect("dead_agents") {
+        let r = d["reason"].as_str().unwrap_or_default();
+        assert!(r.ends_with("given up on"), "not signalled: {d}");
+    }
+}
+
+/// Run the paper split over two hosts in `mode` for `duration` s, kill the joining host's
+/// daemon mid-run, check the run goes on to its end and cleans up; the
+/// summary.
+fn vanished_host(mode: &str, duration: &str) -> serde_json::Value {
     let _g = serial();
     let dir = tempfile::tempdir().expect("temp dir");
     let deploy = dir.path().join("deploy.toml");
     std::fs::write(&deploy, DEPLOY).expect("deployment file");
     let deploy_arg = deploy.to_string_lossy().to_string();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let duration = "4";
     let mut o = Orch::up(
         &paper(),
         &dir.path().join("rt"),
         &[
             "--mode",
-            "realtime",
+            mode,
             "--duration",
             duration,
             "--deploy",
@@ -253,4 +279,5 @@ fn realtime_split_and_a_vanished_host_is_its_agents_deaths() {
         wait_until(Duration::from_secs(5), || remote.iter().all(|&p| !alive(p))),
         "agents of the vanished host still alive"
     );
+    s
 }
