@@ -273,12 +273,18 @@ impl Pump {
 
     /// After a pass that moved `moved` messages: poll again at once, or
     /// back off (as the run's processes do: set-up, then lockstep). Once
-    /// the tick loop has begun, the run's scheduling policy
-    /// (`runtime::sched`) for every thread of this process.
+    /// the tick loop of a lockstep run has begun, the run's scheduling
+    /// policy (`runtime::sched`) for every thread of this process. A
+    /// realtime run's bridges keep the normal policy: a polling bridge and
+    /// Zenoh's threads under SCHED_FIFO beside the run's agents missed
+    /// 4446 of 5000 ticks of the paper split over two hosts on 2 cores,
+    /// 1347 under the normal policy (README, "Over several hosts").
     pub(crate) fn pace(&mut self, moved: usize, cfg: &LaunchConfig) {
         if self.ticking && !self.scheduled {
             self.scheduled = true;
-            policy_for_every_thread(cfg);
+            if cfg.mode == scenario::Mode::Lockstep {
+                policy_for_every_thread(cfg);
+            }
         }
         if moved > 0 {
             let policy = if self.ticking {
