@@ -170,6 +170,9 @@ pub enum PlantCommand {
         pid: u32,
         ports: crate::AgentPorts,
     },
+    /// Follower `agent`'s process is out of reach (its host left the run):
+    /// dead from now on, reported as a live kill.
+    Lost { agent: usize, reason: String },
 }
 
 /// Orchestrator → plant: one [`PlantCommand`], numbered; the plant answers
@@ -313,6 +316,40 @@ pub enum AgentEvent {
         tick: u64,
         links: Vec<LinkAge>,
     },
+}
+
+impl AgentEvent {
+    /// The follower the event is about, in the sender's words.
+    pub fn agent(&self) -> usize {
+        match self {
+            AgentEvent::Connected(c) => c.agent,
+            AgentEvent::Done { agent, .. }
+            | AgentEvent::Intrusion { agent, .. }
+            | AgentEvent::Error { agent, .. }
+            | AgentEvent::Note { agent, .. }
+            | AgentEvent::Status { agent, .. } => *agent,
+        }
+    }
+}
+
+/// The publishers a bridge opened on its host for a follower of another
+/// host: what that host's receivers accept for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RemotePorts {
+    pub agent: usize,
+    pub ports: crate::AgentPorts,
+}
+
+/// Events of the plant host's bridge (its other lines are the remote
+/// agents' [`AgentEvent`]s it relays).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BridgeEvent {
+    /// Its publishers for the remote followers (its first report): the
+    /// orchestrator passes them to the plant when a remote agent joins.
+    Ports(Vec<RemotePorts>),
+    /// Host `host` went away (its daemon or its link) before its agents
+    /// were done: they are dead.
+    HostLost { host: String },
 }
 
 /// Encode one event as a JSON line (with the trailing newline).

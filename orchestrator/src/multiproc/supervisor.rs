@@ -10,17 +10,17 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::{
-    AgentExit, LaunchConfig, LinkStaleness, PlantCommand, PlantDone, PlantEvent, PlantRequest,
-    Role, RunIds, RunNote, PROTOCOL_VERSION,
+    AgentExit, AgentPorts, LinkStaleness, PlantCommand, PlantDone, PlantRequest, RunIds, RunNote,
 };
 use scenario::Scenario;
 use swarm::faultlog::FaultReport;
 use swarm::record::RunMetrics;
 
 use super::children::{ChildProc, Exit, Line};
-use super::collect::Collected;
+use super::collect::{BridgeLine, Collected};
 use super::control::{plant_reply, LiveRun, Reply};
-use super::{MultiOptions, MultiOutcome, Placement, ProcessUsage, StopReason};
+use super::launcher::{await_bridge_ports, BridgeSlot, Launcher};
+use super::{MultiOptions, MultiOutcome, ProcessUsage, StopReason};
 use crate::live::{self, ControlServer};
 
 /// Run the plant and one agent per follower until every child is reaped.
@@ -31,6 +31,7 @@ pub(super) fn supervise(
     run_ids: &RunIds,
     plant_exe: &Path,
     agent_exe: &Path,
+    bridge_exe: Option<&Path>,
     log_dir: &Path,
     interrupted: &AtomicBool,
     n: usize,
@@ -39,9 +40,28 @@ pub(super) fn supervise(
     let (tx, rx) = crossbeam_channel::unbounded::<Line>();
     let mut launcher = Launcher::new(scenario, opts, run_ids, agent_exe, log_dir, tx);
     let plant = launcher.spawn_plant(plant_exe)?;
-    let early = launcher.await_plant_ports(&rx);
-    let procs = launcher.spawn_agents(plant, n)?;
-    let agent_pids: Vec<u32> = procs[1..].iter().map(|p| p.pid).collect();
+    let mut early = launcher.await_plant_ports(&rx);
+    let mut procs = vec![plant];
+    let mut slot_agent = vec![None];
+    let mut bridge = None;
+    if let (Some(exe), Some(hosts)) = (bridge_exe, &opts.hosts) {
+        procs.push(launcher.bridge(exe, hosts, procs.len())?);
+        slot_agent.push(None);
+        let slot = procs.len() - 1;
+        let (ports, lines) = await_bridge_ports(&rx, slot);
+        early.extend(lines);
+        bridge = Some(BridgeSlot { slot, ports });
+    }
+    launcher.spawn_agents(&mut procs, &mut slot_agent, n)?;
+    // Per follower; 0 for one on another host.
+    let agent_pids: Vec<u32> = (0..n)
+        .map(|i| {
+            slot_agent
+                .iter()
+                .position(|s| *s == Some(i))
+                .map_or(0, |slot| procs[slot].pid)
+        })
+        .collect();
     let control = match ControlServer::start(&opts.out_dir) {
         Ok(c) => Some(c),
         Err(e) => {
@@ -51,7 +71,8 @@ pub(super) fn supervise(
     };
     let mut sup = Supervisor {
         procs,
-        slot_agent: std::iter::once(None).chain((0..n).map(Some)).collect(),
+        slot_agent,
+        bridge,
         rx,
         launcher,
         control,
@@ -76,136 +97,6 @@ pub(super) fn supervise(
     }
     sup.run();
     Ok(sup.finish(run_ids, agent_pids))
-}
-
-/// How the children are started: the plant's launch configuration and what
-/// an agent's differs by.
-struct Launcher<'a> {
-    base: LaunchConfig,
-    placement: Placement,
-    n_cpus: usize,
-    /// The plant's pid, for the agents (0 until the plant runs).
-    plant_pid: u32,
-    agent_exe: &'a Path,
-    log_dir: &'a Path,
-    tx: Sender<Line>,
-}
-
-impl<'a> Launcher<'a> {
-    fn new(
-        scenario: &Scenario,
-        opts: &MultiOptions,
-        run_ids: &RunIds,
-        agent_exe: &'a Path,
-        log_dir: &'a Path,
-        tx: Sender<Line>,
-    ) -> Self {
-        let n_cpus = std::thread::available_parallelism()
-            .map(|x| x.get())
-            .unwrap_or(1);
-        let placement = opts
-            .placement
-            .unwrap_or_else(|| Placement::default_for(scenario, n_cpus));
-        let out_dir = std::fs::canonicalize(&opts.out_dir).unwrap_or_else(|_| opts.out_dir.clone());
-        let base = LaunchConfig {
-            protocol: PROTOCOL_VERSION,
-            role: Role::Plant,
-            scenario: scenario.clone(),
-            mode: opts.mode,
-            run: run_ids.clone(),
-            out_dir,
-            orchestrator_pid: std::process::id(),
-            plant_pid: 0,
-            cpu: placement.cpu(0, scenario.n_followers(), n_cpus),
-            rt_priority: opts.rt_priority,
-            restart: false,
-            law: opts.law,
-            plant_ports: ipc_types::PlantPorts::default(),
-        };
-        Launcher {
-            base,
-            placement,
-            n_cpus,
-            plant_pid: 0,
-            agent_exe,
-            log_dir,
-            tx,
-        }
-    }
-
-    /// The plant, in slot 0.
-    fn spawn_plant(&mut self, plant_exe: &Path) -> Result<ChildProc> {
-        let p = ChildProc::spawn(
-            "plant",
-            plant_exe,
-            &self.base,
-            self.log_dir,
-            0,
-            self.tx.clone(),
-        )?;
-        self.plant_pid = p.pid;
-        Ok(p)
-    }
-
-    /// Wait (bounded) for the plant's publisher ids, its first report, for
-    /// the agents' launch configurations. Returns the other lines that
-    /// arrived meanwhile (e.g. the plant's error and end when it failed).
-    fn await_plant_ports(&mut self, rx: &Receiver<Line>) -> Vec<Line> {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let mut other = Vec::new();
-        while Instant::now() < deadline {
-            let Ok(line) = rx.recv_timeout(Duration::from_millis(20)) else {
-                continue;
-            };
-            if let Line::Text(0, text) = &line {
-                if let Ok(PlantEvent::Ports(ports)) =
-                    ipc_types::from_line::<PlantEvent<serde_json::Value>>(text)
-                {
-                    self.base.plant_ports = ports;
-                    return other;
-                }
-            }
-            let eof = matches!(line, Line::Eof);
-            other.push(line);
-            if eof {
-                break;
-            }
-        }
-        other
-    }
-
-    /// Agent i in slot 1 + i, after the plant.
-    fn spawn_agents(&mut self, plant: ChildProc, n: usize) -> Result<Vec<ChildProc>> {
-        let mut procs: Vec<ChildProc> = Vec::with_capacity(n + 1);
-        procs.push(plant);
-        for i in 0..n {
-            let name = ipc_types::agent_node_name(i);
-            // On error, `procs` drop kills and reaps what was started.
-            procs.push(self.agent(&name, i, false, i + 1)?);
-        }
-        Ok(procs)
-    }
-
-    /// A process `name` for follower `i` in `slot` of the supervisor's list.
-    fn agent(&self, name: &str, i: usize, restart: bool, slot: usize) -> Result<ChildProc> {
-        let cfg = LaunchConfig {
-            role: Role::Agent(i as u32),
-            plant_pid: self.plant_pid,
-            cpu: self
-                .placement
-                .cpu(i + 1, self.base.scenario.n_followers(), self.n_cpus),
-            restart,
-            ..self.base.clone()
-        };
-        ChildProc::spawn(
-            name,
-            self.agent_exe,
-            &cfg,
-            self.log_dir,
-            slot,
-            self.tx.clone(),
-        )
-    }
 }
 
 /// Why and since when the run stops, and how far the escalation went.
@@ -250,8 +141,11 @@ impl Shutdown {
 struct Supervisor<'a> {
     /// Slot 0: the plant; then the agents, restarts appended.
     procs: Vec<ChildProc>,
-    /// Which follower each slot of `procs` runs (None: the plant).
+    /// Which follower each slot of `procs` runs (None: the plant, the bridge).
     slot_agent: Vec<Option<usize>>,
+    /// A run over several hosts: the plant host's bridge, whose other lines
+    /// are the remote agents' reports.
+    bridge: Option<BridgeSlot>,
     rx: Receiver<Line>,
     launcher: Launcher<'a>,
     control: Option<ControlServer>,
@@ -337,28 +231,82 @@ impl Supervisor<'_> {
     /// A report line of the child in `slot`. An agent's report of its
     /// publishers goes to the plant with the pid this orchestrator spawned
     /// (the plant trusts nothing an agent says of itself over iceoryx2).
+    ///
+    /// A remote agent's report comes from the plant host's bridge; the
+    /// plant then gets the bridge's publishers for it and the bridge's pid.
     fn handle_line(&mut self, slot: usize, line: &str) {
+        if self.bridge.as_ref().is_some_and(|b| b.slot == slot) {
+            let hosts = self.opts.hosts.as_ref();
+            let remote = |i: usize| hosts.is_some_and(|h| !h.deployment.on_plant_host(i));
+            match self.col.bridge_line(line, self.n, remote) {
+                BridgeLine::Ports(p) => {
+                    if let Some(b) = self.bridge.as_mut() {
+                        b.ports = p;
+                    }
+                }
+                BridgeLine::Joined(i) => {
+                    let ports = self
+                        .bridge
+                        .as_ref()
+                        .and_then(|b| b.ports.iter().find(|p| p.agent == i))
+                        .map(|p| p.ports);
+                    match ports {
+                        Some(ports) => self.joined(i, slot, ports),
+                        None => self.col.errors.push(format!(
+                            "follower {}: the bridge reported no publishers for it",
+                            i + 1
+                        )),
+                    }
+                }
+                BridgeLine::HostLost(host) => self.host_lost(&host),
+                BridgeLine::Other => {}
+            }
+            return;
+        }
         let agent = self.slot_agent[slot];
         let joined = self
             .col
             .handle_line(agent, line, &mut self.opts.progress, self.n);
         if let (Some(ports), Some(agent)) = (joined, agent) {
-            // A request like any other: its answer is awaited by no one.
-            let req = PlantRequest {
-                id: self.next_request,
-                command: PlantCommand::Joined {
-                    agent,
-                    pid: self.procs[slot].pid,
-                    ports,
-                },
-            };
-            self.next_request += 1;
-            if !self.procs[0].send_line(&ipc_types::to_line(&req)) {
-                self.col.errors.push(format!(
-                    "follower {}: cannot tell the plant it joined",
-                    agent + 1
-                ));
-            }
+            self.joined(agent, slot, ports);
+        }
+    }
+
+    /// Host `host` left the run: the plant declares its followers dead.
+    fn host_lost(&mut self, host: &str) {
+        let Some(h) = self.opts.hosts.as_ref() else {
+            return;
+        };
+        let lost: Vec<usize> = (0..self.n)
+            .filter(|&i| h.deployment.host_of(i) == host)
+            .collect();
+        for agent in lost {
+            let reason = format!("host `{host}` left the run");
+            self.tell_plant(PlantCommand::Lost { agent, reason }, agent);
+        }
+    }
+
+    /// Tell the plant that follower `agent` joined, with the pid of the
+    /// process in `slot` and the publishers it accepts for it.
+    fn joined(&mut self, agent: usize, slot: usize, ports: AgentPorts) {
+        let pid = self.procs[slot].pid;
+        self.tell_plant(PlantCommand::Joined { agent, pid, ports }, agent);
+    }
+
+    /// A request about follower `agent` like any other: its answer is
+    /// awaited by no one.
+    fn tell_plant(&mut self, command: PlantCommand, agent: usize) {
+        let req = PlantRequest {
+            id: self.next_request,
+            command,
+        };
+        self.next_request += 1;
+        if !self.procs[0].send_line(&ipc_types::to_line(&req)) {
+            self.col.errors.push(format!(
+                "follower {}: cannot tell the plant {:?}",
+                agent + 1,
+                req.command
+            ));
         }
     }
 
@@ -382,6 +330,11 @@ impl Supervisor<'_> {
             &connections,
             &self.col.wiring,
             self.run_ids,
+            &super::bridged_links(
+                self.scenario,
+                self.opts.hosts.as_ref(),
+                self.bridge.as_ref().map_or(&[], |b| &b.ports),
+            ),
         ) {
             eprintln!("warning: {e:#}");
         }
@@ -581,6 +534,7 @@ impl Supervisor<'_> {
         };
         let status_missed = col.plant_status.as_ref().map_or(0, |s| s.missed_ticks);
         MultiOutcome {
+            bridge_ports: self.bridge.take().map(|b| b.ports).unwrap_or_default(),
             metrics: d.map(|d| d.metrics.clone()),
             plant_pid: self.launcher.plant_pid,
             agent_pids,
