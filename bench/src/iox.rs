@@ -1,4 +1,5 @@
-//! The iceoryx2 transport is the runtime itself: a measurement is a real
+//! The iceoryx2 transport is the runtime itself (and the zenoh transport the
+//! runtime with every follower on a second "host", [`RemoteHost`]): a measurement is a real
 //! multi-process run (`orchestrator::multiproc::run`: the `plant` and
 //! `agent` executables with their services, waits, inboxes, failsafe and
 //! recorder, exactly as `orchestrator up` runs them) of a generated ring
@@ -14,14 +15,17 @@
 //! - compute: an agent's step, inputs taken in → estimate sent (the median
 //!   agent, field by field).
 
-use std::path::PathBuf;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
-use ipc_types::{LawChoice, Percentiles};
+use anyhow::{bail, Context, Result};
+use ipc_types::{BridgeLaunch, LawChoice, Percentiles};
 use orchestrator::multiproc::{self, MultiOptions};
-use scenario::{Mode, Scenario};
+use scenario::{Deployment, HostPlan, Mode, Scenario};
 
-use super::proto::BenchMode;
+use super::proto::{BenchMode, Transport};
 use super::spawn::Measure;
 use super::{BenchResult, Pcts};
 
@@ -34,6 +38,13 @@ pub const BENCH_OBSTACLES: usize = 6;
 /// leader, [`BENCH_OBSTACLES`] distant static obstacles, `ticks` ticks of
 /// 1 ms.
 pub fn bench_scenario(n: usize, mode: BenchMode, ticks: u64) -> Result<Scenario> {
+    scenario::parse(&bench_scenario_text(n, mode, ticks), "bench scenario")
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The TOML of [`bench_scenario`] (a Zenoh measurement's second host
+/// loads it from a file, as `orchestrator join` does).
+fn bench_scenario_text(n: usize, mode: BenchMode, ticks: u64) -> String {
     let mut t = String::new();
     let mode = match mode {
         BenchMode::Lockstep => "lockstep",
@@ -65,7 +76,92 @@ pub fn bench_scenario(n: usize, mode: BenchMode, ticks: u64) -> Result<Scenario>
             1000.0 + 10.0 * j as f64
         );
     }
-    scenario::parse(&t, "bench scenario").map_err(|e| anyhow::anyhow!("{e}"))
+    t
+}
+
+/// The plant's host and the second host of a Zenoh measurement.
+const PLANT_HOST: &str = "bench";
+const REMOTE_HOST: &str = "bench-remote";
+
+/// Every follower on [`REMOTE_HOST`], the plant alone on [`PLANT_HOST`].
+fn all_remote(n: usize) -> Deployment {
+    Deployment {
+        plant_host: PLANT_HOST.into(),
+        hosts: vec![
+            HostPlan {
+                id: PLANT_HOST.into(),
+                followers: vec![],
+            },
+            HostPlan {
+                id: REMOTE_HOST.into(),
+                followers: (0..n).collect(),
+            },
+        ],
+    }
+}
+
+/// The second host of a Zenoh measurement: `orchestrator join` on this
+/// machine (its own iceoryx2 root), killed if still running when dropped.
+struct RemoteHost {
+    child: Child,
+    log: PathBuf,
+}
+
+impl RemoteHost {
+    fn start(exe: &Path, scenario: &Path, endpoint: &str, dir: &Path) -> Result<Self> {
+        let log = dir.join("join.log");
+        let out = File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let err = out.try_clone().context("the join log")?;
+        let child = Command::new(exe)
+            .arg("join")
+            .arg(scenario)
+            .args(["--connect", endpoint, "--host", REMOTE_HOST, "--out"])
+            .arg(dir.join("join"))
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .context("starting `orchestrator join` for the second host")?;
+        Ok(Self { child, log })
+    }
+
+    /// Wait (at most `limit`) for the join to end; a failure carries the
+    /// end of its log.
+    fn finish(mut self, limit: Duration) -> Result<()> {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().context("waiting for the join")? {
+                if st.success() {
+                    return Ok(());
+                }
+                let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+                let tail: Vec<&str> = text.lines().rev().take(5).collect();
+                bail!(
+                    "the second host's `orchestrator join` {st}: {}",
+                    tail.join(" | ")
+                );
+            }
+            if t0.elapsed() > limit {
+                bail!("the second host's `orchestrator join` did not end within {limit:?}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for RemoteHost {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+fn loopback_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
+    Ok(l.local_addr().context("the port's address")?.port())
 }
 
 /// Percentiles of µs figures as the bench reports them.
@@ -119,9 +215,30 @@ pub fn measure(m: &Measure, r: &mut BenchResult) -> Result<()> {
     let mut opts = MultiOptions::new(mode, &dir);
     opts.placement = Some(m.pin.placement());
     opts.law = LawChoice::Trivial;
+    let remote_dir = dir.with_extension("remote");
+    let remote = if m.transport == Transport::Zenoh {
+        std::fs::create_dir_all(&remote_dir)
+            .with_context(|| format!("creating {}", remote_dir.display()))?;
+        let path = remote_dir.join("bench.toml");
+        std::fs::write(&path, bench_scenario_text(m.n, m.mode, m.ticks))
+            .with_context(|| format!("writing {}", path.display()))?;
+        let endpoint = format!("tcp/127.0.0.1:{}", loopback_port()?);
+        opts.hosts = Some(BridgeLaunch {
+            deployment: all_remote(m.n),
+            listen: endpoint.clone(),
+        });
+        Some(RemoteHost::start(m.exe, &path, &endpoint, &remote_dir)?)
+    } else {
+        None
+    };
     let outcome = multiproc::run(&sc, opts).context("the runtime's run");
+    let joined = remote.map(|r| r.finish(Duration::from_secs(30)));
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&remote_dir);
     let o = outcome?;
+    if let Some(j) = joined {
+        j?;
+    }
     r.round_trip_us = pcts(&o.latency_us);
     r.link_us = median_agent(&o.agent_link_us);
     r.compute_us = median_agent(&o.agent_step_us);

@@ -151,7 +151,7 @@ impl Default for BenchExtras {
     fn default() -> Self {
         Self {
             modes: BenchMode::ALL.to_vec(),
-            transports: Transport::ALL.to_vec(),
+            transports: Transport::DEFAULT.to_vec(),
             repeat: 1,
             realtime_ticks: 5000,
             warmup: 1000,
@@ -180,7 +180,7 @@ impl BenchExtras {
                 .split(',')
                 .map(|s| {
                     Transport::parse(s).with_context(|| {
-                        format!("SAFESWARM_BENCH_TRANSPORTS: {s:?} is not one of iceoryx2, uds, in-process")
+                        format!("SAFESWARM_BENCH_TRANSPORTS: {s:?} is not one of iceoryx2, uds, in-process, zenoh")
                     })
                 })
                 .collect::<Result<_>>()?;
@@ -512,6 +512,11 @@ mod tests {
         assert_eq!(Transport::parse("iceoryx2-event"), None);
         assert_eq!(Transport::parse(" uds"), Some(Transport::Uds));
         assert_eq!(Transport::parse("tcp"), None);
+        assert_eq!(Transport::parse("zenoh"), Some(Transport::Zenoh));
+        assert!(
+            !Transport::DEFAULT.contains(&Transport::Zenoh),
+            "on request only"
+        );
         assert_eq!(BenchMode::parse("realtime"), Some(BenchMode::Realtime));
         assert_eq!(BenchMode::parse("fast"), None);
     }

@@ -20,16 +20,29 @@ pub enum Transport {
     Uds,
     /// Threads in one process with crossbeam channels.
     InProcess,
+    /// The runtime with every follower on a second "host" of this machine
+    /// (`orchestrator join`, its own iceoryx2): world, leader and commands
+    /// cross through the two hosts' bridges over Zenoh on 127.0.0.1.
+    Zenoh,
 }
 
 impl Transport {
-    pub const ALL: [Transport; 3] = [Transport::Iceoryx2, Transport::Uds, Transport::InProcess];
+    pub const ALL: [Transport; 4] = [
+        Transport::Iceoryx2,
+        Transport::Uds,
+        Transport::InProcess,
+        Transport::Zenoh,
+    ];
+    /// What a sweep measures unless told otherwise (Zenoh on request: a
+    /// bridged tick costs ~0.5 ms, a 64-agent sweep would take minutes).
+    pub const DEFAULT: [Transport; 3] = [Transport::Iceoryx2, Transport::Uds, Transport::InProcess];
     /// The label in bench.json.
     pub fn label(self) -> &'static str {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
             Transport::Uds => "uds",
             Transport::InProcess => "in-process",
+            Transport::Zenoh => "zenoh",
         }
     }
     pub fn parse(s: &str) -> Option<Self> {

@@ -358,6 +358,7 @@ fn colour(t: Transport) -> RGBColor {
         Transport::Iceoryx2 => RGBColor(0, 114, 189),
         Transport::Uds => RGBColor(217, 83, 25),
         Transport::InProcess => RGBColor(119, 172, 48),
+        Transport::Zenoh => RGBColor(126, 47, 142),
     }
 }
 

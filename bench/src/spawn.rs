@@ -74,7 +74,7 @@ pub fn measure(m: &Measure) -> BenchResult {
         round_trip_p50_us_runs: vec![],
         leftover_files: vec![],
     };
-    if m.transport == Transport::Iceoryx2 {
+    if matches!(m.transport, Transport::Iceoryx2 | Transport::Zenoh) {
         match iox::measure(m, &mut r) {
             Ok(()) if r.round_trip_us.is_some() => r.status = "ok",
             Ok(()) => r.error = Some(no_round_trip(&r)),
@@ -383,7 +383,9 @@ pub fn node_main() -> Result<()> {
     };
     super::schedule_like_the_runtime(cfg.mode, seat);
     let report = match (cfg.role, cfg.transport) {
-        (_, Transport::Iceoryx2) => bail!("the iceoryx2 row runs the runtime, not bench-node"),
+        (_, Transport::Iceoryx2 | Transport::Zenoh) => {
+            bail!("the iceoryx2 and zenoh rows run the runtime, not bench-node")
+        }
         (NodeRole::Plant, Transport::Uds) => uds::plant(&cfg)?,
         (NodeRole::Agent(i), Transport::Uds) => uds::agent(&cfg, i as usize)?,
         (_, Transport::InProcess) => bail!("the in-process baseline has no bench-node"),

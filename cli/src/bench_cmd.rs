@@ -31,12 +31,14 @@ pub(crate) struct BenchArgs {
         value_parser = ["lockstep", "realtime"]
     )]
     modes: Vec<String>,
-    /// Transports, comma separated (iceoryx2 is the runtime itself).
+    /// Transports, comma separated (iceoryx2 is the runtime itself; zenoh
+    /// the runtime with every follower on a second "host" of this machine,
+    /// bridged over Zenoh on 127.0.0.1: on request only).
     #[arg(
         long,
         value_delimiter = ',',
         default_value = "iceoryx2,uds,in-process",
-        value_parser = ["iceoryx2", "uds", "in-process"]
+        value_parser = ["iceoryx2", "uds", "in-process", "zenoh"]
     )]
     transports: Vec<String>,
     /// Measurements per point; the one with the median round-trip p50 is
@@ -118,8 +120,9 @@ fn bench_extras(a: &BenchArgs) -> Result<bench::BenchExtras> {
         .transports
         .iter()
         .map(|t| {
-            Transport::parse(t)
-                .with_context(|| format!("--transports: {t:?} is not iceoryx2, uds or in-process"))
+            Transport::parse(t).with_context(|| {
+                format!("--transports: {t:?} is not iceoryx2, uds, in-process or zenoh")
+            })
         })
         .collect::<Result<_>>()?;
     extras.repeat = a.repeat.unwrap_or(1);

@@ -54,6 +54,7 @@ pub const BENCH: &str = "\
 Examples:
   orchestrator bench --repeat 3 --out runs/bench
   orchestrator bench --agents 1,4 --ticks 2000 --modes lockstep --transports iceoryx2,uds
+  orchestrator bench --agents 4 --transports iceoryx2,zenoh,uds
   orchestrator bench --scenario scenarios/paper.toml --repeat 5 --duration 60s
 
 ";

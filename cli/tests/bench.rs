@@ -242,3 +242,38 @@ fn bad_values_exit_2_with_the_valid_ones_and_durations_take_units() {
         .expect("run orchestrator");
     assert_eq!(out.status.code(), Some(2), "{out:?}");
 }
+
+#[test]
+fn the_zenoh_row_is_the_runtime_over_a_second_host_on_loopback() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let pid = run_to_end(
+        &[
+            "bench",
+            "--agents",
+            "2",
+            "--ticks",
+            "300",
+            "--modes",
+            "lockstep",
+            "--transports",
+            "zenoh",
+            "--quiet",
+        ],
+        out.path(),
+    );
+    let text = std::fs::read_to_string(out.path().join("bench.json")).expect("bench.json");
+    let doc: Value = serde_json::from_str(&text).expect("bench.json is JSON");
+    let results = doc["results"].as_array().expect("results");
+    assert_eq!(results.len(), 1, "{results:#?}");
+    let r = &results[0];
+    assert_eq!(r["transport"], "zenoh");
+    assert_eq!(r["status"], "ok", "{r:#}");
+    assert_eq!(r["ticks"].as_u64(), Some(300), "every tick done: {r:#}");
+    pcts_ok(&r["round_trip_us"], "zenoh round_trip_us");
+    // Both agents on the second host: their estimates stay on its shared memory.
+    pcts_ok(&r["link_us"], "zenoh link_us");
+    let md = std::fs::read_to_string(out.path().join("bench.md")).expect("bench.md");
+    assert!(md.contains("| zenoh | lockstep | 2 |"), "{md}");
+    let left = shm_files_of(pid);
+    assert!(left.is_empty(), "files of the run left behind: {left:?}");
+}

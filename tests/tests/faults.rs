@@ -36,7 +36,11 @@ fn with_faults(dir: &Path, name: &str, faults: &str) -> PathBuf {
 /// Run to completion (exit 0), check nothing is left, return the summary.
 fn finish(o: &mut Orch) -> Value {
     let st = o.wait(RUN_TIMEOUT);
-    assert!(st.success(), "orchestrator failed ({st}):\n{}", o.output());
+    assert!(
+        st.success(),
+        "orchestrator failed ({st}):\n{}",
+        o.failure_report()
+    );
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
     if s["mode"] != "in-process" {

@@ -195,7 +195,7 @@ fn a_rogue_publisher_changes_nothing_and_is_reported() {
     assert!(
         st.success(),
         "run without the rogue failed ({st}):\n{}",
-        clean.output()
+        clean.failure_report()
     );
     let reference = clean.trajectory();
     assert!(intrusions(&clean.summary()).is_empty());

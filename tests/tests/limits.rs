@@ -67,7 +67,11 @@ fn wait_status(o: &Orch, what: &str, mut cond: impl FnMut(&Value) -> bool) {
 /// Run to its end: exit 0, nothing left; the summary.
 fn finish(o: &mut Orch) -> Value {
     let st = o.wait(RUN_TIMEOUT);
-    assert!(st.success(), "orchestrator failed ({st}):\n{}", o.output());
+    assert!(
+        st.success(),
+        "orchestrator failed ({st}):\n{}",
+        o.failure_report()
+    );
     let s = o.summary();
     let (plant, mut all) = pids(&s);
     all.push(plant);

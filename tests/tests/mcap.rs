@@ -19,7 +19,11 @@ const RUN_TIMEOUT: Duration = Duration::from_secs(60);
 /// Run to completion; check nothing is left; the summary.
 fn finish(o: &mut Orch) -> Value {
     let st = o.wait(RUN_TIMEOUT);
-    assert!(st.success(), "orchestrator failed ({st}):\n{}", o.output());
+    assert!(
+        st.success(),
+        "orchestrator failed ({st}):\n{}",
+        o.failure_report()
+    );
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
     if s["mode"] != "in-process" {

@@ -25,7 +25,11 @@ fn tmp() -> tempfile::TempDir {
 /// Exit status 0, pids distinct and alive-free afterwards, nothing left behind.
 fn assert_completed(o: &mut Orch, n_agents: usize) -> Value {
     let st = o.wait(RUN_TIMEOUT);
-    assert!(st.success(), "orchestrator failed ({st}):\n{}", o.output());
+    assert!(
+        st.success(),
+        "orchestrator failed ({st}):\n{}",
+        o.failure_report()
+    );
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
     let (plant, agents) = pids(&s);

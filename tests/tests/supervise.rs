@@ -170,7 +170,11 @@ fn a_stopped_orchestrator_does_not_stall_the_realtime_plant() {
         std::thread::sleep(Duration::from_secs(30));
     }
     let st = o.wait(Duration::from_secs(60));
-    assert!(st.success(), "orchestrator failed ({st}):\n{}", o.output());
+    assert!(
+        st.success(),
+        "orchestrator failed ({st}):\n{}",
+        o.failure_report()
+    );
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
     let overruns = s["realtime"]["overruns"]

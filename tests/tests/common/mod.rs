@@ -312,6 +312,27 @@ impl Orch {
         std::fs::read_to_string(&self.log).unwrap_or_default()
     }
 
+    /// For a failed run's assertion message: the orchestrator's output and
+    /// the last lines of every process log of the run (plant first), so a
+    /// rare failure leaves its cause in the test output.
+    pub fn failure_report(&self) -> String {
+        let mut r = self.output();
+        let mut logs: Vec<PathBuf> = std::fs::read_dir(self.out.join("logs"))
+            .map(|d| d.flatten().map(|e| e.path()).collect())
+            .unwrap_or_default();
+        logs.sort_by_key(|p| (!p.ends_with("plant.log"), p.clone()));
+        for p in logs {
+            let text = std::fs::read_to_string(&p).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().collect();
+            let tail = lines[lines.len().saturating_sub(20)..].join("\n");
+            r.push_str(&format!(
+                "\n--- {} (last 20 lines) ---\n{tail}",
+                p.display()
+            ));
+        }
+        r
+    }
+
     pub fn summary(&self) -> Value {
         let p = self.out.join("summary.json");
         let text = std::fs::read_to_string(&p).unwrap_or_else(|e| {
