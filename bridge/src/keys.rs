@@ -13,10 +13,20 @@
 //!
 //! Indices are 0-based, as in the iceoryx2 service names.
 
-/// The key expressions of one run.
+use ipc_types::services::RunNames;
+
+/// The key expressions of one run: a bridged service's key is its iceoryx2
+/// service name ([`RunNames`]), and the bridges' own keys sit beside them.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
-    base: String,
+    names: RunNames,
+}
+
+impl std::ops::Deref for Keys {
+    type Target = RunNames;
+    fn deref(&self) -> &RunNames {
+        &self.names
+    }
 }
 
 /// What a joining host asks, not knowing the run id yet.
@@ -25,51 +35,30 @@ pub const ANY_JOIN: &str = "safeswarm/*/join";
 impl Keys {
     pub fn new(run_id: &str) -> Self {
         Keys {
-            base: format!("safeswarm/{run_id}"),
+            names: RunNames::new(run_id),
         }
     }
-    pub fn world(&self) -> String {
-        format!("{}/world", self.base)
-    }
-    pub fn leader(&self) -> String {
-        format!("{}/leader", self.base)
-    }
-    pub fn control(&self) -> String {
-        format!("{}/control", self.base)
-    }
-    pub fn faults(&self) -> String {
-        format!("{}/faults", self.base)
-    }
-    pub fn estimate(&self, i: usize) -> String {
-        format!("{}/estimate/{i}", self.base)
-    }
-    pub fn command(&self, i: usize) -> String {
-        format!("{}/command/{i}", self.base)
-    }
-    pub fn peers(&self) -> String {
-        format!("{}/peers", self.base)
-    }
     pub fn event(&self) -> String {
-        format!("{}/event", self.base)
+        self.under("event")
     }
     pub fn done(&self, host: &str) -> String {
-        format!("{}/done/{host}", self.base)
+        self.under(&format!("done/{host}"))
     }
     pub fn any_done(&self) -> String {
-        format!("{}/done/*", self.base)
+        self.under("done/*")
     }
     pub fn join(&self) -> String {
-        format!("{}/join", self.base)
+        self.under("join")
     }
     pub fn alive(&self) -> String {
-        format!("{}/alive", self.base)
+        self.under("alive")
     }
     /// A joined host's liveliness token.
     pub fn host(&self, host: &str) -> String {
-        format!("{}/host/{host}", self.base)
+        self.under(&format!("host/{host}"))
     }
     pub fn any_host(&self) -> String {
-        format!("{}/host/*", self.base)
+        self.under("host/*")
     }
 }
 

@@ -57,12 +57,60 @@ const SPARE_PORTS: usize = 2;
 /// they may read, on top of [`SPARE_PORTS`].
 pub const OBSERVER_PORTS: usize = 2;
 
+/// The names of one run's services, `safeswarm/<run id>/<service>`: the
+/// iceoryx2 service names on every host, and the Zenoh key expressions of
+/// the services a bridge carries between hosts (one name, both transports).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunNames {
+    base: String,
+}
+
+impl RunNames {
+    pub fn new(run_id: &str) -> Self {
+        Self {
+            base: format!("safeswarm/{run_id}"),
+        }
+    }
+    /// `safeswarm/<run id>/<rest>`.
+    pub fn under(&self, rest: &str) -> String {
+        format!("{}/{rest}", self.base)
+    }
+    pub fn world(&self) -> String {
+        self.under("world")
+    }
+    pub fn leader(&self) -> String {
+        self.under("leader")
+    }
+    pub fn estimate(&self, i: usize) -> String {
+        self.under(&format!("estimate/{i}"))
+    }
+    pub fn command(&self, i: usize) -> String {
+        self.under(&format!("command/{i}"))
+    }
+    pub fn control(&self) -> String {
+        self.under("control")
+    }
+    pub fn faults(&self) -> String {
+        self.under("faults")
+    }
+    pub fn peers(&self) -> String {
+        self.under("peers")
+    }
+}
+
 /// The service names of one run, and the number of followers every
 /// service is sized for.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
-    base: String,
+    names: RunNames,
     followers: usize,
+}
+
+impl std::ops::Deref for ServiceNames {
+    type Target = RunNames;
+    fn deref(&self) -> &RunNames {
+        &self.names
+    }
 }
 
 impl ServiceNames {
@@ -71,34 +119,13 @@ impl ServiceNames {
     /// 1..=[`MAX_FOLLOWERS`].
     pub fn new(run_id: &str, followers: usize) -> Self {
         Self {
-            base: format!("safeswarm/{run_id}"),
+            names: RunNames::new(run_id),
             followers: followers.clamp(1, MAX_FOLLOWERS),
         }
     }
     /// The number of followers the services are sized for.
     pub fn followers(&self) -> usize {
         self.followers
-    }
-    pub fn world(&self) -> String {
-        format!("{}/world", self.base)
-    }
-    pub fn leader(&self) -> String {
-        format!("{}/leader", self.base)
-    }
-    pub fn estimate(&self, i: usize) -> String {
-        format!("{}/estimate/{i}", self.base)
-    }
-    pub fn command(&self, i: usize) -> String {
-        format!("{}/command/{i}", self.base)
-    }
-    pub fn control(&self) -> String {
-        format!("{}/control", self.base)
-    }
-    pub fn faults(&self) -> String {
-        format!("{}/faults", self.base)
-    }
-    pub fn peers(&self) -> String {
-        format!("{}/peers", self.base)
     }
 }
 

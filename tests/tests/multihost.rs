@@ -12,12 +12,35 @@ use common::*;
 
 const DEPLOY: &str = "plant = \"base\"\n\n[hosts.base]\n[hosts.lab2]\nfollowers = [3, 4]\n";
 
+/// `orchestrator up` of the paper in `mode` for `duration` s under `dir`,
+/// deployed over the hosts of [`DEPLOY`] and listening on a free loopback
+/// port; the run and that endpoint.
+fn up_split(dir: &std::path::Path, mode: &str, duration: &str) -> (Orch, String) {
+    let deploy = dir.join("deploy.toml");
+    std::fs::write(&deploy, DEPLOY).expect("deployment file");
+    let deploy_arg = deploy.to_string_lossy().to_string();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let o = Orch::up(
+        &paper(),
+        &dir.join(format!("split-{mode}")),
+        &[
+            "--mode",
+            mode,
+            "--duration",
+            duration,
+            "--deploy",
+            &deploy_arg,
+            "--listen",
+            &endpoint,
+        ],
+    );
+    (o, endpoint)
+}
+
 #[test]
 fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
     let _g = serial();
     let dir = tempfile::tempdir().expect("temp dir");
-    let deploy = dir.path().join("deploy.toml");
-    std::fs::write(&deploy, DEPLOY).expect("deployment file");
     let duration = "0.5";
 
     let mut reference = Orch::up(
@@ -28,22 +51,7 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
     let st = reference.wait(Duration::from_secs(120));
     assert!(st.success(), "{}", reference.output());
 
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let deploy_arg = deploy.to_string_lossy().to_string();
-    let mut o = Orch::up(
-        &paper(),
-        &dir.path().join("split"),
-        &[
-            "--mode",
-            "lockstep",
-            "--duration",
-            duration,
-            "--deploy",
-            &deploy_arg,
-            "--listen",
-            &endpoint,
-        ],
-    );
+    let (mut o, endpoint) = up_split(dir.path(), "lockstep", duration);
     // A host with another scenario, and one the deployment does not name,
     // are refused with the reason.
     let mut other = Join::start(
@@ -173,53 +181,26 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
 /// process of either host is left.
 #[test]
 fn realtime_split_and_a_vanished_host_is_its_agents_deaths() {
-    let s = vanished_host("realtime", "4");
-    for d in s["dead_agents"].as_array().expect("dead_agents") {
-        assert!(
-            d["reason"] == "host `lab2` left the run",
-            "the host's loss, not a timeout: {d}"
-        );
-    }
+    vanished_host("realtime", "4");
 }
 
-/// The same in lockstep: the plant, waiting inside the tick, gives the
-/// vanished host's followers up after its usual timeout, without
-/// signalling the bridge that stands for them (which carries on).
+/// The same in lockstep: the plant, waiting inside the tick for the
+/// vanished host's commands, takes the host's loss at once (not its 1 s
+/// timeout, and without signalling the bridge that stands for them).
 #[test]
 fn lockstep_split_and_a_vanished_host_is_its_agents_deaths() {
     // 20 s of simulated time: still flying when the host goes (~0.3 s of
     // wall time per simulated second here).
-    let s = vanished_host("lockstep", "20");
-    for d in s["dead_agents"].as_array().expect("dead_agents") {
-        let r = d["reason"].as_str().unwrap_or_default();
-        assert!(r.ends_with("given up on"), "not signalled: {d}");
-    }
+    vanished_host("lockstep", "20");
 }
 
 /// Run the paper split over two hosts in `mode` for `duration` s, kill the joining host's
-/// daemon mid-run, check the run goes on to its end and cleans up; the
-/// summary.
-fn vanished_host(mode: &str, duration: &str) -> serde_json::Value {
+/// daemon mid-run, check that its followers die of the host's loss, that the
+/// run goes on to its end and that it cleans up.
+fn vanished_host(mode: &str, duration: &str) {
     let _g = serial();
     let dir = tempfile::tempdir().expect("temp dir");
-    let deploy = dir.path().join("deploy.toml");
-    std::fs::write(&deploy, DEPLOY).expect("deployment file");
-    let deploy_arg = deploy.to_string_lossy().to_string();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut o = Orch::up(
-        &paper(),
-        &dir.path().join("rt"),
-        &[
-            "--mode",
-            mode,
-            "--duration",
-            duration,
-            "--deploy",
-            &deploy_arg,
-            "--listen",
-            &endpoint,
-        ],
-    );
+    let (mut o, endpoint) = up_split(dir.path(), mode, duration);
     let mut join = Join::start(
         &paper(),
         &endpoint,
@@ -258,6 +239,12 @@ fn vanished_host(mode: &str, duration: &str) -> serde_json::Value {
         .filter_map(|d| d["agent"].as_u64())
         .collect();
     assert_eq!(dead, [2, 3], "followers 3 and 4 dead, no other: {s}");
+    for d in s["dead_agents"].as_array().expect("dead_agents") {
+        assert!(
+            d["reason"] == "host `lab2` left the run",
+            "the host's loss, not a timeout: {d}"
+        );
+    }
     let kills: Vec<&serde_json::Value> = s["faults"]
         .as_array()
         .expect("faults")
@@ -279,5 +266,4 @@ fn vanished_host(mode: &str, duration: &str) -> serde_json::Value {
         wait_until(Duration::from_secs(5), || remote.iter().all(|&p| !alive(p))),
         "agents of the vanished host still alive"
     );
-    s
 }

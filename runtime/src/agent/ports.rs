@@ -13,9 +13,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ipc_types::{
-    agent_node_name, control, services, AgentConnections, AgentPorts, CommandMsg, ControlMsg,
-    EstimateMsg, Intrusion, Intrusions, LaunchConfig, LeaderMsg, LinkFaultMsg, LinkStaleness,
-    PeerMsg, PlantPorts, PortId, ServiceNames, WorldMsg,
+    agent_node_name, control, services, services::RunNames, AgentConnections, AgentPorts,
+    CommandMsg, ControlMsg, EstimateMsg, Intrusion, Intrusions, LaunchConfig, LeaderMsg,
+    LinkFaultMsg, LinkStaleness, PeerMsg, PlantPorts, PortId, ServiceNames, WorldMsg,
 };
 use scenario::{FaultKind, Mode};
 use swarm::inbox::Inbox;
@@ -237,7 +237,7 @@ impl Gate {
         &self,
         origin: iceoryx2::identifiers::UniquePublisherId,
         expected: PortId,
-        service: impl FnOnce(&ServiceNames) -> String,
+        service: impl FnOnce(&RunNames) -> String,
     ) -> bool {
         let from = PortId::of(origin);
         if from == expected {
@@ -257,7 +257,7 @@ impl Ports {
         while let Some(s) = sub.receive().map_err(|e| port_err("leader receive", e))? {
             if self
                 .gate
-                .sent_by(s.origin(), self.gate.plant.leader, ServiceNames::leader)
+                .sent_by(s.origin(), self.gate.plant.leader, RunNames::leader)
             {
                 return Ok(Some(*s));
             }
@@ -308,7 +308,7 @@ impl Ports {
         {
             if !self
                 .gate
-                .sent_by(s.origin(), self.gate.plant.peers, ServiceNames::peers)
+                .sent_by(s.origin(), self.gate.plant.peers, RunNames::peers)
             {
                 continue;
             }
@@ -370,7 +370,7 @@ pub(super) fn newest_world(
     {
         if !p
             .gate
-            .sent_by(s.origin(), p.gate.plant.world, ServiceNames::world)
+            .sent_by(s.origin(), p.gate.plant.world, RunNames::world)
         {
             continue;
         }
@@ -393,7 +393,7 @@ pub(super) fn stop_received(p: &Ports) -> Result<bool> {
     {
         if !p
             .gate
-            .sent_by(s.origin(), p.gate.plant.control, ServiceNames::control)
+            .sent_by(s.origin(), p.gate.plant.control, RunNames::control)
         {
             continue;
         }
@@ -411,7 +411,7 @@ pub(super) fn take_link_faults(p: &Ports, inbox: &mut Inbox) -> Result<()> {
     {
         if !p
             .gate
-            .sent_by(m.origin(), p.gate.plant.faults, ServiceNames::faults)
+            .sent_by(m.origin(), p.gate.plant.faults, RunNames::faults)
         {
             continue;
         }

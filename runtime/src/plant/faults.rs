@@ -304,27 +304,43 @@ impl Rt<'_> {
         let mut lines = std::mem::take(&mut self.early_lines);
         lines.extend(child::take_commands());
         for line in lines {
-            let req = match ipc_types::from_line::<PlantRequest>(&line) {
-                Ok(r) => r,
-                Err(e) => {
-                    tracing::warn!("unreadable request {line:?}: {e}");
-                    continue;
-                }
-            };
-            let result = self.live_command(req.command, k, tracks);
-            if let Err(e) = &result {
-                tracing::warn!("live request {} refused: {e}", req.id);
+            match ipc_types::from_line::<PlantRequest>(&line) {
+                Ok(req) => self.answer(req, k, tracks),
+                Err(e) => tracing::warn!("unreadable request {line:?}: {e}"),
             }
-            let (accepted, message) = match result {
-                Ok(m) => (true, m),
-                Err(m) => (false, m),
-            };
-            self.events.send(&Event::Answer {
-                id: req.id,
-                accepted,
-                message,
-            });
         }
+    }
+
+    /// While a lockstep tick waits for commands: a host's loss
+    /// ([`PlantCommand::Lost`]) is applied at once, so that the plant stops
+    /// waiting for that host's followers (and they die of the loss, not of
+    /// the timeout); every other request keeps its place for the next tick.
+    pub(super) fn take_lost(&mut self, k: u64, tracks: &mut VecDeque<TickTrack>) {
+        for line in child::take_commands() {
+            match ipc_types::from_line::<PlantRequest>(&line) {
+                Ok(req) if matches!(req.command, PlantCommand::Lost { .. }) => {
+                    self.answer(req, k, tracks);
+                }
+                _ => self.early_lines.push(line),
+            }
+        }
+    }
+
+    /// Carry out one live request at tick `k` and answer it.
+    fn answer(&mut self, req: PlantRequest, k: u64, tracks: &mut VecDeque<TickTrack>) {
+        let result = self.live_command(req.command, k, tracks);
+        if let Err(e) = &result {
+            tracing::warn!("live request {} refused: {e}", req.id);
+        }
+        let (accepted, message) = match result {
+            Ok(m) => (true, m),
+            Err(m) => (false, m),
+        };
+        self.events.send(&Event::Answer {
+            id: req.id,
+            accepted,
+            message,
+        });
     }
 
     /// One live command at tick `k`: what was done, or why it was refused.

@@ -210,6 +210,7 @@ pub(super) fn lockstep(
                 && wait::monotonic_ns().saturating_sub(last_proc_check_ns) > 10_000_000
             {
                 last_proc_check_ns = wait::monotonic_ns();
+                rt.take_lost(k, &mut tracks);
                 for i in 0..n {
                     if tracks[0].got[i] {
                         continue;

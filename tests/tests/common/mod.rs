@@ -145,13 +145,119 @@ pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
 
 /// A running `orchestrator` with clean-up on drop.
 pub struct Orch {
+    run: Started,
+    pub out: PathBuf,
+}
+
+impl std::ops::Deref for Orch {
+    type Target = Started;
+    fn deref(&self) -> &Started {
+        &self.run
+    }
+}
+
+impl std::ops::DerefMut for Orch {
+    fn deref_mut(&mut self) -> &mut Started {
+        &mut self.run
+    }
+}
+
+/// A started `orchestrator` command (`up` or `join`) and the processes it
+/// was seen to start: on a timeout or a drop it and they are killed, and
+/// its iceoryx2 root (`ss<pid>x*`) is swept.
+pub struct Started {
     child: Option<Child>,
     pub pid: u32,
-    pub out: PathBuf,
     pub log: PathBuf,
-    /// plant/agent pids seen while it ran.
+    /// Children seen while it ran.
     seen: Vec<u32>,
     status: Option<ExitStatus>,
+    /// `up` or `join`, for messages.
+    what: &'static str,
+}
+
+impl Started {
+    fn new(child: Child, log: &Path, what: &'static str) -> Started {
+        Started {
+            pid: child.id(),
+            child: Some(child),
+            log: log.to_path_buf(),
+            seen: Vec::new(),
+            status: None,
+            what,
+        }
+    }
+
+    /// Remember its current children (for clean-up); they are returned.
+    pub fn note_children(&mut self) -> Vec<u32> {
+        let kids = children_of(self.pid);
+        for &k in &kids {
+            if !self.seen.contains(&k) {
+                self.seen.push(k);
+            }
+        }
+        kids
+    }
+
+    pub fn output(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Wait for the exit (panics after `timeout`, killing everything).
+    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
+        if let Some(s) = self.status {
+            return s;
+        }
+        let t = Instant::now();
+        loop {
+            self.note_children();
+            let c = self.child.as_mut().expect("child");
+            if let Some(s) = c.try_wait().expect("try_wait") {
+                self.status = Some(s);
+                return s;
+            }
+            if t.elapsed() > timeout {
+                self.kill_all();
+                panic!(
+                    "orchestrator {} ({}) did not finish within {timeout:?}; its output:\n{}",
+                    self.what,
+                    self.pid,
+                    self.output()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Kill it and every run process (plant, agent, bridge) it was seen to start.
+    fn kill_all(&mut self) {
+        self.note_children();
+        if let Some(c) = self.child.as_mut() {
+            if self.status.is_none() {
+                let _ = c.kill();
+                self.status = c.wait().ok();
+            }
+        }
+        for &k in &self.seen {
+            let name = comm(k);
+            if alive(k) && (name == "plant" || name == "agent" || name == "bridge") {
+                // SAFETY: a process this test's orchestrator started.
+                unsafe {
+                    libc::kill(k as libc::pid_t, libc::SIGKILL);
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Started {
+    fn drop(&mut self) {
+        self.kill_all();
+        // Children exit on their own (PDEATHSIG); give them a moment, then sweep.
+        let seen = self.seen.clone();
+        wait_until(Duration::from_secs(2), || seen.iter().all(|&p| !alive(p)));
+        remove_run_files(self.pid);
+    }
 }
 
 impl Orch {
@@ -228,26 +334,10 @@ impl Orch {
             }
         }
         let child = cmd.spawn().expect("starting the orchestrator");
-        let pid = child.id();
         Orch {
-            child: Some(child),
-            pid,
+            run: Started::new(child, log, "up"),
             out: out.to_path_buf(),
-            log: log.to_path_buf(),
-            seen: Vec::new(),
-            status: None,
         }
-    }
-
-    /// Remember the current plant/agent children (for clean-up).
-    pub fn note_children(&mut self) -> Vec<u32> {
-        let kids = children_of(self.pid);
-        for &k in &kids {
-            if !self.seen.contains(&k) {
-                self.seen.push(k);
-            }
-        }
-        kids
     }
 
     /// Wait until the plant and `n` agents are running (true) or timeout.
@@ -281,35 +371,6 @@ impl Orch {
                 libc::kill(self.pid as libc::pid_t, sig);
             }
         }
-    }
-
-    /// Wait for the exit (panics after `timeout`, killing everything).
-    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
-        if let Some(s) = self.status {
-            return s;
-        }
-        let t = Instant::now();
-        loop {
-            self.note_children();
-            let c = self.child.as_mut().expect("child");
-            if let Some(s) = c.try_wait().expect("try_wait") {
-                self.status = Some(s);
-                return s;
-            }
-            if t.elapsed() > timeout {
-                let log = std::fs::read_to_string(&self.log).unwrap_or_default();
-                self.kill_all();
-                panic!(
-                    "orchestrator {} did not finish within {:?}; its output:\n{log}",
-                    self.pid, timeout
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    pub fn output(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
     }
 
     /// For a failed run's assertion message: the orchestrator's output and
@@ -349,25 +410,6 @@ impl Orch {
         std::fs::read(self.out.join("trajectory.csv")).expect("trajectory.csv")
     }
 
-    fn kill_all(&mut self) {
-        self.note_children();
-        if let Some(c) = self.child.as_mut() {
-            if self.status.is_none() {
-                let _ = c.kill();
-                self.status = c.wait().ok();
-            }
-        }
-        for &k in &self.seen {
-            let name = comm(k);
-            if alive(k) && (name == "plant" || name == "agent" || name == "bridge") {
-                // SAFETY: a process this test's orchestrator started.
-                unsafe {
-                    libc::kill(k as libc::pid_t, libc::SIGKILL);
-                }
-            }
-        }
-    }
-
     /// Assert the run left nothing: no process, no shared memory, no iceoryx2 root.
     pub fn assert_clean(&mut self, pids: &[u32]) {
         self.note_children();
@@ -385,24 +427,23 @@ impl Orch {
     }
 }
 
-impl Drop for Orch {
-    fn drop(&mut self) {
-        self.kill_all();
-        // Children exit on their own (PDEATHSIG); give them a moment, then sweep.
-        let seen = self.seen.clone();
-        wait_until(Duration::from_secs(2), || seen.iter().all(|&p| !alive(p)));
-        remove_run_files(self.pid);
-    }
-}
-
 /// A running `orchestrator join` (another "host": its own iceoryx2 root,
 /// `ss<its pid>x*`), with clean-up on drop like [`Orch`].
 pub struct Join {
-    child: Option<Child>,
-    pub pid: u32,
-    pub log: PathBuf,
-    seen: Vec<u32>,
-    status: Option<ExitStatus>,
+    run: Started,
+}
+
+impl std::ops::Deref for Join {
+    type Target = Started;
+    fn deref(&self) -> &Started {
+        &self.run
+    }
+}
+
+impl std::ops::DerefMut for Join {
+    fn deref_mut(&mut self) -> &mut Started {
+        &mut self.run
+    }
 }
 
 impl Join {
@@ -425,26 +466,8 @@ impl Join {
             .stderr(Stdio::from(logf2))
             .spawn()
             .expect("starting orchestrator join");
-        let pid = child.id();
         Join {
-            child: Some(child),
-            pid,
-            log,
-            seen: Vec::new(),
-            status: None,
-        }
-    }
-
-    pub fn output(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    /// Remember its current children (the agents it started).
-    pub fn note_children(&mut self) {
-        for k in children_of(self.pid) {
-            if !self.seen.contains(&k) {
-                self.seen.push(k);
-            }
+            run: Started::new(child, &log, "join"),
         }
     }
 
@@ -456,60 +479,9 @@ impl Join {
         })
     }
 
-    /// Wait for the exit (panics after `timeout`, killing everything).
-    pub fn wait(&mut self, timeout: Duration) -> ExitStatus {
-        if let Some(s) = self.status {
-            return s;
-        }
-        let t = Instant::now();
-        loop {
-            self.note_children();
-            let c = self.child.as_mut().expect("child");
-            if let Some(s) = c.try_wait().expect("try_wait") {
-                self.status = Some(s);
-                return s;
-            }
-            if t.elapsed() > timeout {
-                self.kill_all();
-                panic!(
-                    "join {} did not finish within {timeout:?}; its output:\n{}",
-                    self.pid,
-                    self.output()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
     /// The agents this join started (seen while waiting).
     pub fn agents(&self) -> Vec<u32> {
         self.seen.clone()
-    }
-
-    fn kill_all(&mut self) {
-        if let Some(c) = self.child.as_mut() {
-            if self.status.is_none() {
-                let _ = c.kill();
-                self.status = c.wait().ok();
-            }
-        }
-        for &k in &self.seen {
-            if alive(k) && comm(k) == "agent" {
-                // SAFETY: a process this test's join daemon started.
-                unsafe {
-                    libc::kill(k as libc::pid_t, libc::SIGKILL);
-                }
-            }
-        }
-    }
-}
-
-impl Drop for Join {
-    fn drop(&mut self) {
-        self.kill_all();
-        let seen = self.seen.clone();
-        wait_until(Duration::from_secs(2), || seen.iter().all(|&p| !alive(p)));
-        remove_run_files(self.pid);
     }
 }
 
