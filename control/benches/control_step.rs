@@ -62,6 +62,18 @@ fn bench(c: &mut Criterion) {
             v: V3::from(f.v0),
         })
         .collect();
+    no_barrier(c, &sc, &obs, &peers);
+    let (p_near, v_near, u_n) = active_barrier(c, &sc, &obs, &peers);
+    bare_qp(c, &sc, &obs, p_near, v_near, u_n);
+}
+
+/// (a) follower 1 (index 0) at its initial state, 28 m from obstacle 1.
+fn no_barrier(
+    c: &mut Criterion,
+    sc: &scenario::Scenario,
+    obs: &[ObstacleState],
+    peers: &[FollowerState],
+) {
     let leader = Some(LeaderState {
         p: V3::new(35.0, 60.0, 0.0),
         v: V3::new(0.0, 1.5, 0.5),
@@ -72,8 +84,6 @@ fn bench(c: &mut Criterion) {
         chi: V3::new(35.0, 60.0, 0.0),
         zeta: V3::new(0.0, 1.5, 0.5),
     }];
-
-    // (a) follower 1 (index 0) at its initial state, 28 m from obstacle 1.
     let p_far = V3::from(sc.followers[0].p0);
     let v_far = V3::from(sc.followers[0].v0);
     let far = |tick: u64| AgentInput {
@@ -83,12 +93,11 @@ fn bench(c: &mut Criterion) {
         v: v_far,
         leader,
         neighbours: &nbs,
-        obstacles: &obs,
-        peers: &peers,
+        obstacles: obs,
+        peers,
     };
-    let mut warm = Controller::new(&sc, 0);
+    let mut warm = Controller::new(sc, 0);
     warm.step(&far(0));
-    let warm_far = warm.clone();
     let out = warm.clone().step(&far(1));
     assert_eq!(
         out.qp.status,
@@ -102,9 +111,26 @@ fn bench(c: &mut Criterion) {
             BatchSize::SmallInput,
         )
     });
+    tail_latency(
+        "control_step/no_barrier",
+        20_000,
+        || warm.clone(),
+        |mut ctrl| {
+            black_box(ctrl.step(black_box(&far(1))));
+        },
+    );
+}
 
-    // (b) 6 m from the centre of obstacle 1 (d = 5), flying into it at 4 m/s,
-    // with the leader estimate behind the obstacle.
+/// (b) 6 m from the centre of obstacle 1 (d = 5), flying into it at 4 m/s,
+/// with the leader estimate behind the obstacle: steady (one controller
+/// stepped tick after tick) and cold (a fresh clone every call). Returns
+/// the state and the nominal input of the case, for the bare QP.
+fn active_barrier(
+    c: &mut Criterion,
+    sc: &scenario::Scenario,
+    obs: &[ObstacleState],
+    peers: &[FollowerState],
+) -> (V3, V3, V3) {
     let ob1 = obs[0].p;
     let p_near = ob1 + V3::new(-6.0, 0.0, 0.0);
     let v_near = V3::new(4.0, 0.0, 0.0);
@@ -125,8 +151,8 @@ fn bench(c: &mut Criterion) {
             a: V3::zeros(),
         }),
         neighbours: &nbs_near,
-        obstacles: &obs,
-        peers: &peers,
+        obstacles: obs,
+        peers,
     };
     // The controller starts with χ(0) = target (OwnPosition init with
     // p_1(0) = target + p_1^*), so u_n drives it towards the target, through
@@ -189,22 +215,24 @@ fn bench(c: &mut Criterion) {
             black_box(ctrl.step(black_box(&near(1))));
         },
     );
-    tail_latency(
-        "control_step/no_barrier",
-        20_000,
-        || warm_far.clone(),
-        |mut ctrl| {
-            black_box(ctrl.step(black_box(&far(1))));
-        },
-    );
     assert_eq!(
         steady_step(&mut steady).qp.status,
         QpStatus::Solved,
         "case (b) left the barrier after {} ticks",
         tick.get()
     );
+    (p_near, v_near, out.u_nominal)
+}
 
-    // (c) the bare QP of case (b): 12 rows (6 obstacles), u_n from (b).
+/// (c) the bare QP of case (b): 12 rows (6 obstacles), u_n from (b).
+fn bare_qp(
+    c: &mut Criterion,
+    sc: &scenario::Scenario,
+    obs: &[ObstacleState],
+    p_near: V3,
+    v_near: V3,
+    u_n: V3,
+) {
     let gamma = V3::from(sc.followers[0].gamma_diag());
     let poles = Poles {
         lambda1: sc.safety.lambda1,
@@ -225,7 +253,6 @@ fn bench(c: &mut Criterion) {
         })
         .collect();
     let mut filter = SafetyFilter::new(V3::from(sc.safety.u_max), sc.safety.slack_weight);
-    let u_n = out.u_nominal;
     assert_eq!(filter.filter(&u_n, &rows).report.status, QpStatus::Solved);
     c.bench_function("qp/solve_12_rows", |b| {
         b.iter(|| black_box(filter.filter(black_box(&u_n), black_box(&rows))))
