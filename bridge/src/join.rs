@@ -22,6 +22,7 @@ use zenoh::{Session, Wait};
 use crate::keys::{Keys, ANY_JOIN};
 use crate::plan::Plan;
 use crate::pump::{publisher, Pump, BRIDGE_NODE};
+use crate::signal::Signaller;
 use crate::{scenario_digest, BridgeError, Grant, Hello, VERSION};
 
 /// How a join is made.
@@ -113,10 +114,13 @@ pub fn run(
     let mut agents = spawn_agents(&local, &plan.local, opts, &tx)?;
 
     let lines = publisher(&session, keys.event())?;
+    let mut signaller = Signaller::open(&session, &keys, &opts.host)?;
     let mut stopping: Option<Instant> = None;
     let mut signalled = 0;
     loop {
-        let mut moved = pump.step()?;
+        let requests = signaller.take();
+        let mut moved = requests.len() + pump.step()?;
+        signaller.act(requests, &agents)?;
         while let Ok(l) = rx.try_recv() {
             if let Line::Text(slot, text) = l {
                 moved += 1;
@@ -132,7 +136,8 @@ pub fn run(
                 p.join_reader();
             }
         }
-        if agents.iter().all(|(_, p)| p.reaped.is_some()) {
+        moved += signaller.answer_pending(&agents)?;
+        if agents.iter().all(|(_, p)| p.reaped.is_some()) && signaller.is_idle() {
             break;
         }
         let lost = run_lost.load(Ordering::Relaxed);

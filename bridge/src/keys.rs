@@ -7,6 +7,8 @@
 //! | `safeswarm/R/command/<i>` | `CommandMsg` | follower i's host → plant host |
 //! | `safeswarm/R/event` | an agent's report line (JSON) | agents' hosts → plant host |
 //! | `safeswarm/R/done/<host>` | the host id | a host whose agents have all exited |
+//! | `safeswarm/R/signal/<host>` | `SignalRequest` (JSON) | plant host → the follower's host |
+//! | `safeswarm/R/signalled` | `SignalAnswer` (JSON) | the follower's host → plant host |
 //! | `safeswarm/R/join` | queryable: `Hello` → `Grant` | joining host → plant host |
 //! | `safeswarm/R/alive` | liveliness token | plant host's bridge |
 //! | `safeswarm/R/host/<host>` | liveliness token | a joined host's daemon |
@@ -46,6 +48,14 @@ impl Keys {
     }
     pub fn any_done(&self) -> String {
         self.under("done/*")
+    }
+    /// The plant's signal requests for `host`'s followers.
+    pub fn signal(&self, host: &str) -> String {
+        self.under(&format!("signal/{host}"))
+    }
+    /// The hosts' answers to signal requests.
+    pub fn signalled(&self) -> String {
+        self.under("signalled")
     }
     pub fn join(&self) -> String {
         self.under("join")

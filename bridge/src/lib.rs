@@ -29,6 +29,7 @@ pub mod keys;
 pub mod plan;
 mod pump;
 pub mod serve;
+mod signal;
 mod wire;
 mod zconfig;
 

@@ -27,6 +27,7 @@ use zenoh::{Session, Wait};
 use crate::keys::Keys;
 use crate::plan::{Plan, Service};
 use crate::pump::{subscribe, Pump, BRIDGE_NODE};
+use crate::signal::Forward;
 use crate::{refusal, scenario_digest, BridgeError, Grant, Hello};
 
 /// After the plant has gone: how long the bridge still relays the remote
@@ -86,6 +87,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
     let names = ServiceNames::new(&cfg.run.run_id, sc.n_followers());
     let plan = Plan::new(sc, &b.deployment, &b.deployment.plant_host);
     let mut pump = Pump::open(&node, &names, &session, &keys, &plan)?;
+    let signals = Forward::open(&session, &keys, &b.deployment)?;
     events.send(&BridgeEvent::Ports(remote_ports(
         &pump,
         &plan,
@@ -97,7 +99,14 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
     let mut live = Liveness::new(cfg);
     let mut ending: Option<Instant> = None;
     loop {
-        let moved = pump.step()?;
+        let requests = signals.take();
+        let mut moved = requests.len();
+        moved += pump.step()?;
+        signals.send(requests)?;
+        for a in signals.answers() {
+            moved += 1;
+            events.send(&BridgeEvent::Signalled(a));
+        }
         while let Ok((_, line)) = line_rx.try_recv() {
             relay_line(events, &line);
         }

@@ -25,6 +25,21 @@ pub fn deployment(
         return Ok(None);
     };
     let deployment = scenario::load_deployment(&file, s.n_followers())?;
+    // A restart starts a local process: not yet for another host's follower.
+    for (n, f) in s.faults.iter().enumerate() {
+        if let (scenario::FaultKind::Kill { agent }, Some(_)) = (&f.kind, f.end_tick) {
+            if !deployment.on_plant_host(*agent) {
+                bail!(
+                    "faults[{}]: a kill with a duration (a restart) of follower {}, which {} puts \
+                     on host `{}`: restarts on other hosts are not supported yet",
+                    n + 1,
+                    agent + 1,
+                    file.display(),
+                    deployment.host_of(*agent)
+                );
+            }
+        }
+    }
     Ok(Some(BridgeLaunch {
         deployment,
         listen: listen.unwrap_or_else(|| DEFAULT_LISTEN.to_string()),

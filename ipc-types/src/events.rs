@@ -173,6 +173,9 @@ pub enum PlantCommand {
     /// Follower `agent`'s process is out of reach (its host left the run):
     /// dead from now on, reported as a live kill.
     Lost { agent: usize, reason: String },
+    /// The answer to the plant's [`PlantEvent::Signal`] for a follower on
+    /// another host, relayed from that host.
+    Signalled(SignalAnswer),
 }
 
 /// Orchestrator → plant: one [`PlantCommand`], numbered; the plant answers
@@ -269,6 +272,9 @@ pub enum PlantEvent<M, F = serde_json::Value> {
     Done(Box<PlantDone<M, F>>),
     /// A fatal error; the plant exits non-zero after this.
     Error { message: String },
+    /// Signal a follower's process on another host: the orchestrator hands
+    /// it to its host's bridge, which asks that host's daemon.
+    Signal(SignalRequest),
 }
 
 /// Events of an agent process.
@@ -350,6 +356,53 @@ pub enum BridgeEvent {
     /// Host `host` went away (its daemon or its link) before its agents
     /// were done: they are dead.
     HostLost { host: String },
+    /// A host's answer to a [`SignalRequest`].
+    Signalled(SignalAnswer),
+}
+
+/// A signal the plant sends to a follower's process (on another host: by
+/// name, since signal numbers are the host's business).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RemoteSignal {
+    /// SIGKILL (a `kill` fault, a fence).
+    Kill,
+    /// SIGSTOP (a `stall`).
+    Stop,
+    /// SIGCONT (a stall's end).
+    Cont,
+}
+
+impl RemoteSignal {
+    /// This host's signal number.
+    pub fn number(self) -> i32 {
+        match self {
+            RemoteSignal::Kill => libc::SIGKILL,
+            RemoteSignal::Stop => libc::SIGSTOP,
+            RemoteSignal::Cont => libc::SIGCONT,
+        }
+    }
+}
+
+/// Plant → orchestrator → plant host's bridge → the follower's host (its
+/// `join` daemon, which started the process): signal follower `agent`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SignalRequest {
+    /// The plant's number for the request, repeated in the answer.
+    pub id: u64,
+    pub agent: usize,
+    pub signal: RemoteSignal,
+}
+
+/// The follower's host → back to the plant: whether the signal took
+/// effect (`Kill`: the process is gone; `Stop`: it is stopped; `Cont`:
+/// sent), and if not, why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SignalAnswer {
+    pub id: u64,
+    pub agent: usize,
+    pub signal: RemoteSignal,
+    pub done: bool,
+    pub message: String,
 }
 
 /// Encode one event as a JSON line (with the trailing newline).

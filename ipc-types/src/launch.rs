@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::IpcError;
 
 /// Version of the launch/message protocol; a child refuses a different one.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// Where POSIX shared memory lives on Linux.
 pub const SHM_DIR: &str = "/dev/shm";

@@ -239,6 +239,17 @@ pub fn proc_state(pid: u32) -> Option<char> {
     s[i + 1..].trim_start().chars().next()
 }
 
+/// Whether `sig`, sent to `pid`, has taken effect: `Kill` the process is
+/// gone (a zombie counts as gone), `Stop` it is no longer running (stopped,
+/// or gone), `Cont` at once.
+pub fn took_effect(pid: u32, sig: ipc_types::RemoteSignal) -> bool {
+    match sig {
+        ipc_types::RemoteSignal::Kill => !pid_alive(pid),
+        ipc_types::RemoteSignal::Stop => !matches!(proc_state(pid), Some('R' | 'S' | 'D')),
+        ipc_types::RemoteSignal::Cont => true,
+    }
+}
+
 /// Send `sig` to `pid` (no-op for pid 0). True if the signal was sent.
 pub fn send_signal(pid: u32, sig: i32) -> bool {
     if pid == 0 {

@@ -6,7 +6,10 @@
 
 mod common;
 
-use std::time::Duration;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use common::*;
 
@@ -15,13 +18,24 @@ const DEPLOY: &str = "plant = \"base\"\n\n[hosts.base]\n[hosts.lab2]\nfollowers 
 /// `orchestrator up` of the paper in `mode` for `duration` s under `dir`,
 /// deployed over the hosts of [`DEPLOY`] and listening on a free loopback
 /// port; the run and that endpoint.
-fn up_split(dir: &std::path::Path, mode: &str, duration: &str) -> (Orch, String) {
-    let deploy = dir.join("deploy.toml");
-    std::fs::write(&deploy, DEPLOY).expect("deployment file");
-    let deploy_arg = deploy.to_string_lossy().to_string();
+fn up_split(dir: &Path, mode: &str, duration: &str) -> (Orch, String) {
+    up_deployed(dir, &paper(), DEPLOY, mode, duration)
+}
+
+/// `orchestrator up` of `scenario` deployed as `deploy` (the file's text).
+fn up_deployed(
+    dir: &Path,
+    scenario: &Path,
+    deploy: &str,
+    mode: &str,
+    duration: &str,
+) -> (Orch, String) {
+    let file = dir.join("deploy.toml");
+    std::fs::write(&file, deploy).expect("deployment file");
+    let deploy_arg = file.to_string_lossy().to_string();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let o = Orch::up(
-        &paper(),
+        scenario,
         &dir.join(format!("split-{mode}")),
         &[
             "--mode",
@@ -266,4 +280,423 @@ fn vanished_host(mode: &str, duration: &str) {
         wait_until(Duration::from_secs(5), || remote.iter().all(|&p| !alive(p))),
         "agents of the vanished host still alive"
     );
+}
+
+/// paper.toml with `faults` (TOML `[[faults]]` tables) appended, in `dir`.
+fn paper_with(dir: &Path, name: &str, faults: &str) -> PathBuf {
+    let text = std::fs::read_to_string(paper()).expect("paper.toml");
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, format!("{text}\n{faults}\n")).expect("write scenario");
+    p
+}
+
+/// What a watcher saw of one process.
+#[derive(Debug, Default, Clone, Copy)]
+struct Seen {
+    stopped: bool,
+    gone_at: Option<Instant>,
+}
+
+/// Looks at processes' states (`/proc/<pid>/stat`) every 200 µs until dropped.
+struct Watcher {
+    stop: Arc<AtomicBool>,
+    seen: Arc<Mutex<Vec<(u32, Seen)>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Watcher {
+    fn new(pids: &[u32]) -> Watcher {
+        let stop = Arc::new(AtomicBool::new(false));
+        let seen = Arc::new(Mutex::new(
+            pids.iter()
+                .map(|&p| (p, Seen::default()))
+                .collect::<Vec<_>>(),
+        ));
+        let (st, sn) = (Arc::clone(&stop), Arc::clone(&seen));
+        let thread = std::thread::spawn(move || {
+            while !st.load(Ordering::Relaxed) {
+                for (pid, s) in sn.lock().expect("watcher").iter_mut() {
+                    let state = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                        .ok()
+                        .and_then(|t| t.rfind(')').and_then(|i| t[i + 1..].trim().chars().next()));
+                    match state {
+                        Some('T' | 't') => s.stopped = true,
+                        None | Some('Z' | 'X') if s.gone_at.is_none() => {
+                            s.gone_at = Some(Instant::now())
+                        }
+                        _ => {}
+                    }
+                }
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        });
+        Watcher {
+            stop,
+            seen,
+            thread: Some(thread),
+        }
+    }
+
+    fn of(&self, pid: u32) -> Seen {
+        let seen = self.seen.lock().expect("watcher");
+        seen.iter()
+            .find(|(p, _)| *p == pid)
+            .map(|(_, s)| *s)
+            .unwrap_or_else(|| panic!("pid {pid} not watched"))
+    }
+}
+
+impl Drop for Watcher {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The in-process reference of `scenario` for `duration` s; its trajectory.
+fn in_process(dir: &Path, scenario: &Path, duration: &str) -> Vec<u8> {
+    let mut r = Orch::up(
+        scenario,
+        &dir.join("inproc"),
+        &["--in-process", "--duration", duration],
+    );
+    let st = r.wait(Duration::from_secs(120));
+    assert!(st.success(), "{}", r.output());
+    let t = r.trajectory();
+    assert!(t.len() > 1000, "trajectory too short: {} bytes", t.len());
+    t
+}
+
+/// The pid of follower `f` (1-based) as its agent reported it
+/// (`connections.json`).
+fn agent_pid(o: &Orch, f: usize) -> u32 {
+    let text = std::fs::read_to_string(o.out.join("connections.json")).expect("connections.json");
+    let c: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    c["connections"]
+        .as_array()
+        .and_then(|a| a.iter().find(|x| x["agent"] == f - 1))
+        .and_then(|x| x["pid"].as_u64())
+        .unwrap_or_else(|| panic!("no pid of follower {f} in {c}")) as u32
+}
+
+/// Faults on another host's processes, scripted, lockstep: follower 3
+/// (on `lab2`) is stalled (SIGSTOP by its host's daemon, the plant waiting
+/// until it is stopped), resumed (SIGCONT after the world of the stall's
+/// end) and later killed (the plant publishes no further world until
+/// `lab2` confirms the process is gone). `trajectory.csv` is the bytes of
+/// `--in-process`, and the process on the other host really was stopped,
+/// then gone while follower 4 still ran.
+#[test]
+fn scripted_stall_and_kill_of_a_remote_follower_equal_in_process() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let duration = "1.2";
+    let sc = paper_with(
+        dir.path(),
+        "remote-faults",
+        "[[faults]]\nkind = \"stall\"\nagent = 3\nat = 0.3\nduration = 0.3\n\n\
+         [[faults]]\nkind = \"kill\"\nagent = 3\nat = 0.8\n",
+    );
+    let reference = in_process(dir.path(), &sc, duration);
+
+    let (mut o, endpoint) = up_deployed(dir.path(), &sc, DEPLOY, "lockstep", duration);
+    let mut join = Join::start(
+        &sc,
+        &endpoint,
+        "lab2",
+        &dir.path().join("lab2"),
+        &["--duration", duration],
+    );
+    assert!(
+        join.wait_for_agents(2, Duration::from_secs(60)),
+        "the join did not start followers 3 and 4:\n{}",
+        join.output()
+    );
+    let remote: Vec<u32> = join
+        .agents()
+        .into_iter()
+        .filter(|&p| comm(p) == "agent")
+        .collect();
+    let watch = Watcher::new(&remote);
+    let st = o.wait(Duration::from_secs(120));
+    assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
+    let js = join.wait(Duration::from_secs(30));
+    assert!(js.success(), "{}", join.output());
+    let (p3, p4) = (agent_pid(&o, 3), agent_pid(&o, 4));
+    let (s3, s4) = (watch.of(p3), watch.of(p4));
+    drop(watch);
+
+    let b = o.trajectory();
+    assert!(
+        reference == b,
+        "trajectory.csv with faults on the other host differs from --in-process"
+    );
+    assert!(s3.stopped, "follower 3's process was never seen stopped");
+    assert!(!s4.stopped, "follower 4's process was stopped");
+    let (g3, g4) = (
+        s3.gone_at.expect("follower 3 gone"),
+        s4.gone_at.expect("4 gone"),
+    );
+    assert!(g3 < g4, "follower 3's process was gone only at the end");
+    let out = join.output();
+    assert!(
+        out.contains("follower 3: agent killed by signal 9 (SIGKILL)"),
+        "{out}"
+    );
+    assert!(
+        out.contains("follower 4: agent exited with status 0"),
+        "{out}"
+    );
+    let s = o.summary();
+    let dead: Vec<(u64, &str)> = s["dead_agents"]
+        .as_array()
+        .expect("dead_agents")
+        .iter()
+        .map(|d| {
+            (
+                d["agent"].as_u64().unwrap_or(99),
+                d["reason"].as_str().unwrap_or(""),
+            )
+        })
+        .collect();
+    assert_eq!(dead, [(2, "killed (fault)")], "{s}");
+    let (plant, agents) = pids(&s);
+    let mut run_pids = agents[..2].to_vec();
+    run_pids.push(plant);
+    o.assert_clean(&run_pids);
+    assert!(
+        run_files(join.pid).is_empty(),
+        "the other host's iceoryx2 files were left: {:?}",
+        run_files(join.pid)
+    );
+}
+
+/// Scripted link faults on graph edges whose ends are on different hosts
+/// (the paper split as [`DEPLOY`]: every edge crosses): a delay of 1 → 3,
+/// a drop on 2 → 4 and 4 → 2, a partition of 3 → 2. They act in the
+/// receiving agents' inboxes, on either host: lockstep gives the bytes of
+/// `--in-process`.
+#[test]
+fn link_faults_on_bridged_links_equal_in_process() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let duration = "1";
+    let sc = paper_with(
+        dir.path(),
+        "remote-links",
+        "[[faults]]\nkind = \"delay\"\nlink = [1, 3]\nat = 0.2\nduration = 0.5\ndelay = 0.05\n\n\
+         [[faults]]\nkind = \"drop\"\nlinks = [[2, 4], [4, 2]]\nat = 0.1\nduration = 0.6\nprobability = 0.5\nseed = 7\n\n\
+         [[faults]]\nkind = \"partition\"\nlink = [3, 2]\nat = 0.3\nduration = 0.4\n",
+    );
+    let reference = in_process(dir.path(), &sc, duration);
+    let (mut o, endpoint) = up_deployed(dir.path(), &sc, DEPLOY, "lockstep", duration);
+    let mut join = Join::start(
+        &sc,
+        &endpoint,
+        "lab2",
+        &dir.path().join("lab2"),
+        &["--duration", duration],
+    );
+    let st = o.wait(Duration::from_secs(120));
+    assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
+    assert!(
+        join.wait(Duration::from_secs(30)).success(),
+        "{}",
+        join.output()
+    );
+    assert!(
+        reference == o.trajectory(),
+        "trajectory.csv with link faults on bridged links differs from --in-process"
+    );
+    let s = o.summary();
+    let mut kinds: Vec<&str> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .filter_map(|f| f["kind"].as_str())
+        .collect();
+    kinds.sort_unstable();
+    assert_eq!(kinds, ["delay", "drop", "partition"], "{s}");
+    // Each acted in its receiver's inbox, on both hosts.
+    let inbox = s["inbox"].as_array().expect("inbox");
+    let n = |i: usize, k: &str| inbox[i][k].as_u64().unwrap_or(0);
+    assert!(n(2, "delayed_by_fault") > 0, "1 → 3 (into lab2): {inbox:?}");
+    assert!(n(3, "dropped_by_fault") > 0, "2 → 4 (into lab2): {inbox:?}");
+    assert!(
+        n(1, "dropped_by_fault") > 0,
+        "4 → 2, 3 → 2 (into base): {inbox:?}"
+    );
+}
+
+/// Three "hosts": the plant's with follower 1, `lab2` with follower 2 and
+/// `lab3` with followers 3 and 4, so that the estimates of 2 ↔ 3 and 2 ↔ 4
+/// go from one joined host to the other through the plant host's router,
+/// one of them delayed. Lockstep gives the bytes of `--in-process`.
+#[test]
+fn three_hosts_equal_in_process() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let duration = "0.6";
+    let sc = paper_with(
+        dir.path(),
+        "three-hosts",
+        "[[faults]]\nkind = \"delay\"\nlink = [2, 3]\nat = 0.1\nduration = 0.3\ndelay = 0.02\n",
+    );
+    let reference = in_process(dir.path(), &sc, duration);
+    let deploy = "plant = \"base\"\n\n[hosts.base]\n[hosts.lab2]\nfollowers = [2]\n\
+                  [hosts.lab3]\nfollowers = [3, 4]\n";
+    let (mut o, endpoint) = up_deployed(dir.path(), &sc, deploy, "lockstep", duration);
+    let mut joins: Vec<Join> = ["lab2", "lab3"]
+        .iter()
+        .map(|h| {
+            Join::start(
+                &sc,
+                &endpoint,
+                h,
+                &dir.path().join(h),
+                &["--duration", duration],
+            )
+        })
+        .collect();
+    let st = o.wait(Duration::from_secs(120));
+    let outputs = |js: &[Join]| js.iter().map(|j| j.output()).collect::<Vec<_>>().join("\n");
+    assert!(st.success(), "{}\njoins:\n{}", o.output(), outputs(&joins));
+    for j in &mut joins {
+        assert!(j.wait(Duration::from_secs(30)).success(), "{}", j.output());
+    }
+    assert!(
+        reference == o.trajectory(),
+        "trajectory.csv over three hosts differs from --in-process"
+    );
+    let text = std::fs::read_to_string(o.out.join("connections.json")).expect("connections.json");
+    let c: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    let hosts = &c["zenoh"]["follower_hosts"];
+    assert_eq!(
+        [&hosts["1"], &hosts["2"], &hosts["3"], &hosts["4"]],
+        ["base", "lab2", "lab3", "lab3"],
+        "{c}"
+    );
+    let (plant, agents) = pids(&o.summary());
+    o.assert_clean(&[agents[0], plant]);
+    for j in &joins {
+        assert!(run_files(j.pid).is_empty(), "{:?}", run_files(j.pid));
+    }
+}
+
+/// `orchestrator RUN ARGS...` (a live request); its output.
+fn live(run: &Path, cmd: &str, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(orchestrator_bin())
+        .arg(cmd)
+        .arg(run)
+        .args(args)
+        .output()
+        .expect("live request")
+}
+
+/// Live faults on another host's processes (realtime): `orchestrator
+/// stall RUN 3` stops follower 3's process on `lab2`, `orchestrator kill
+/// RUN 4` kills follower 4's there (through the plant, its bridge and
+/// `lab2`'s daemon); both are reported as for a local follower and the
+/// run ends with exit 0.
+#[test]
+fn live_stall_and_kill_of_remote_followers() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (mut o, endpoint) = up_split(dir.path(), "realtime", "3");
+    let mut join = Join::start(
+        &paper(),
+        &endpoint,
+        "lab2",
+        &dir.path().join("lab2"),
+        &["--duration", "3"],
+    );
+    assert!(
+        join.wait_for_agents(2, Duration::from_secs(30)),
+        "{}",
+        join.output()
+    );
+    let remote: Vec<u32> = join
+        .agents()
+        .into_iter()
+        .filter(|&p| comm(p) == "agent")
+        .collect();
+    let watch = Watcher::new(&remote);
+    let wiring = o.out.join("connections.json");
+    assert!(
+        wait_until(Duration::from_secs(20), || wiring.exists()),
+        "the run did not start:\n{}\njoin:\n{}",
+        o.output(),
+        join.output()
+    );
+    let run = o.out.clone();
+    let stall = live(&run, "stall", &["3", "400ms"]);
+    assert!(stall.status.success(), "stall refused: {stall:?}");
+    let kill = live(&run, "kill", &["4"]);
+    assert!(kill.status.success(), "kill refused: {kill:?}");
+    let st = o.wait(Duration::from_secs(60));
+    assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
+    assert!(
+        join.wait(Duration::from_secs(30)).success(),
+        "{}",
+        join.output()
+    );
+    let (p3, p4) = (agent_pid(&o, 3), agent_pid(&o, 4));
+    let (s3, s4) = (watch.of(p3), watch.of(p4));
+    drop(watch);
+    assert!(s3.stopped, "follower 3's process was never seen stopped");
+    let (g3, g4) = (s3.gone_at.expect("3 gone"), s4.gone_at.expect("4 gone"));
+    assert!(g4 < g3, "follower 4's process was gone only at the end");
+    let out = join.output();
+    assert!(
+        out.contains("follower 4: agent killed by signal 9 (SIGKILL)"),
+        "{out}"
+    );
+    assert!(
+        out.contains("follower 3: agent exited with status 0"),
+        "{out}"
+    );
+    let s = o.summary();
+    let dead: Vec<u64> = s["dead_agents"]
+        .as_array()
+        .expect("dead_agents")
+        .iter()
+        .filter_map(|d| d["agent"].as_u64())
+        .collect();
+    assert_eq!(dead, [3], "{s}");
+    let live_kinds: Vec<&str> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .filter(|f| f["source"] == "live")
+        .filter_map(|f| f["kind"].as_str())
+        .collect();
+    assert_eq!(live_kinds, ["stall", "kill"], "{s}");
+    let (plant, agents) = pids(&s);
+    o.assert_clean(&[agents[0], agents[1], plant]);
+}
+
+/// A restart (a kill with a duration) of a follower the deployment puts on
+/// another host is refused by `up`, before anything starts, with the fault
+/// and the host named.
+#[test]
+fn a_scripted_restart_of_a_remote_follower_is_refused() {
+    let _g = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let sc = paper_with(
+        dir.path(),
+        "remote-restart",
+        "[[faults]]\nkind = \"kill\"\nagent = 4\nat = 0.2\nduration = 0.2\n",
+    );
+    let (mut o, _) = up_deployed(dir.path(), &sc, DEPLOY, "lockstep", "0.5");
+    let st = o.wait(Duration::from_secs(30));
+    assert_eq!(st.code(), Some(1), "{}", o.output());
+    assert!(
+        o.output()
+            .contains("faults[1]: a kill with a duration (a restart) of follower 4"),
+        "{}",
+        o.output()
+    );
+    assert!(o.output().contains("on host `lab2`"), "{}", o.output());
 }

@@ -3,7 +3,7 @@
 use ipc_types::{
     AgentConnections, AgentEvent, AgentPorts, BridgeEvent, DeadAgent, InboxCounts, Intrusion,
     LinkAge, LinkStaleness, Percentiles, PlantDone, PlantEvent, PlantStatus, RemotePorts, RunNote,
-    ServiceWiring,
+    ServiceWiring, SignalAnswer, SignalRequest,
 };
 use swarm::faultlog::FaultReport;
 use swarm::record::RunMetrics;
@@ -16,6 +16,8 @@ pub(super) enum BridgeLine {
     Joined(usize),
     /// A host went away: its followers are dead.
     HostLost(String),
+    /// A host's answer to the plant's signal request.
+    Signalled(SignalAnswer),
     Other,
 }
 
@@ -27,6 +29,9 @@ pub(super) struct Collected {
     /// The plant has started tick 0: agent deaths are faults from now on.
     pub ready: bool,
     pub respawn: Vec<(usize, u64)>,
+    /// The plant's requests to signal followers on other hosts, for the
+    /// bridge.
+    pub signals: Vec<SignalRequest>,
     /// The plant's answers to live requests: (request id, accepted, message).
     pub answers: Vec<(u64, bool, String)>,
     pub notes: Vec<RunNote>,
@@ -60,6 +65,7 @@ impl Collected {
             done: None,
             ready: false,
             respawn: Vec::new(),
+            signals: Vec::new(),
             answers: Vec::new(),
             notes: Vec::new(),
             plant_status: None,
@@ -112,6 +118,7 @@ impl Collected {
         match ipc_types::from_line::<BridgeEvent>(line) {
             Ok(BridgeEvent::Ports(ports)) => return BridgeLine::Ports(ports),
             Ok(BridgeEvent::HostLost { host }) => return BridgeLine::HostLost(host),
+            Ok(BridgeEvent::Signalled(a)) => return BridgeLine::Signalled(a),
             Err(_) => {}
         }
         let agent = match ipc_types::from_line::<AgentEvent>(line) {
@@ -176,6 +183,7 @@ impl Collected {
             }
             Ok(PlantEvent::Done(d)) => self.done = Some(*d),
             Ok(PlantEvent::Error { message }) => self.errors.push(format!("plant: {message}")),
+            Ok(PlantEvent::Signal(r)) => self.signals.push(r),
             Err(e) => self
                 .errors
                 .push(format!("plant: unreadable report ({e}): {}", line.trim())),

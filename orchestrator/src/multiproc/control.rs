@@ -34,6 +34,8 @@ pub(super) struct LiveRun<'a> {
     pub mode: Mode,
     pub procs: &'a mut [ChildProc],
     pub slot_agent: &'a [Option<usize>],
+    /// A run over several hosts: which follower runs where.
+    pub hosts: Option<&'a ipc_types::BridgeLaunch>,
     pub col: &'a Collected,
     /// The id of the next request to the plant.
     pub next_id: &'a mut u64,
@@ -174,6 +176,15 @@ impl LiveRun<'_> {
 
     fn kill(&mut self, agent: usize) -> Result<Reply, Value> {
         let i = self.agent_ix(agent)?;
+        // On another host: the plant has that host's daemon kill it.
+        if let Some(h) = self.hosts.filter(|h| !h.deployment.on_plant_host(i)) {
+            let host = h.deployment.host_of(i).to_string();
+            return self.send_fault(
+                FaultKind::Kill { agent: i },
+                None,
+                format!("kill of follower {agent} (on host `{host}`)"),
+            );
+        }
         let Some(slot) = current_proc(self.procs, self.slot_agent, i) else {
             return Err(live::error_reply(&format!(
                 "follower {agent} has no running process"

@@ -11,6 +11,7 @@ use anyhow::Result;
 use crossbeam_channel::{Receiver, Sender};
 use ipc_types::{
     AgentExit, AgentPorts, LinkStaleness, PlantCommand, PlantDone, PlantRequest, RunIds, RunNote,
+    SignalAnswer,
 };
 use scenario::Scenario;
 use swarm::faultlog::FaultReport;
@@ -259,6 +260,10 @@ impl Supervisor<'_> {
                     }
                 }
                 BridgeLine::HostLost(host) => self.host_lost(&host),
+                BridgeLine::Signalled(a) => {
+                    let agent = a.agent;
+                    self.tell_plant(PlantCommand::Signalled(a), agent);
+                }
                 BridgeLine::Other => {}
             }
             return;
@@ -269,6 +274,29 @@ impl Supervisor<'_> {
             .handle_line(agent, line, &mut self.opts.progress, self.n);
         if let (Some(ports), Some(agent)) = (joined, agent) {
             self.joined(agent, slot, ports);
+        }
+        self.forward_signals();
+    }
+
+    /// The plant's requests to signal followers on other hosts go to the
+    /// plant host's bridge at once (the plant may be waiting for the
+    /// answer); without a bridge the plant is told so.
+    fn forward_signals(&mut self) {
+        for req in std::mem::take(&mut self.col.signals) {
+            let sent = match &self.bridge {
+                Some(b) => self.procs[b.slot].send_line(&ipc_types::to_line(&req)),
+                None => false,
+            };
+            if !sent {
+                let answer = SignalAnswer {
+                    id: req.id,
+                    agent: req.agent,
+                    signal: req.signal,
+                    done: false,
+                    message: "no bridge to the follower's host".into(),
+                };
+                self.tell_plant(PlantCommand::Signalled(answer), req.agent);
+            }
         }
     }
 
@@ -378,6 +406,7 @@ impl Supervisor<'_> {
                     mode: self.opts.mode,
                     procs: &mut self.procs,
                     slot_agent: &self.slot_agent,
+                    hosts: self.opts.hosts.as_ref(),
                     col: &self.col,
                     next_id: &mut self.next_request,
                 }

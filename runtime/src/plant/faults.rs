@@ -7,7 +7,10 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use iceoryx2::node::NodeState as IoxNodeState;
 use iceoryx2::prelude::*;
-use ipc_types::{link_kind, DeadAgent, LinkFaultMsg, PlantCommand, PlantRequest, RunNote};
+use ipc_types::{
+    link_kind, DeadAgent, LinkFaultMsg, PlantCommand, PlantRequest, RemoteSignal, RunNote,
+    SignalRequest,
+};
 use scenario::{Corruption, FaultKind};
 use swarm::faultlog::FaultLog;
 use swarm::schedule::{Action, Schedule};
@@ -29,7 +32,13 @@ pub(super) struct Faults {
     resume_after_publish: Vec<usize>,
     /// When (CLOCK_MONOTONIC ns) stalled agents' processes were last looked at.
     stalled_checked_ns: u64,
+    /// The number of the next [`SignalRequest`] to another host.
+    next_signal: u64,
 }
+
+/// How long the plant waits for a signal to take effect (a killed process
+/// gone, a stalled one stopped), on this host or on another.
+const SIGNAL_CONFIRM: Duration = Duration::from_secs(2);
 
 /// How often the processes of stalled agents are looked at.
 const STALLED_CHECK_NS: u64 = 10_000_000;
@@ -44,6 +53,7 @@ impl Faults {
             notes: Vec::new(),
             resume_after_publish: Vec::new(),
             stalled_checked_ns: 0,
+            next_signal: 0,
         }
     }
 
@@ -100,6 +110,61 @@ fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
 }
 
 impl Rt<'_> {
+    /// Send `sig` to agent `i`'s process, wherever it runs: on this host
+    /// to the pid the orchestrator spawned, on another through the bridges
+    /// to the daemon that started it ([`ipc_types::PlantEvent::Signal`]).
+    /// With `confirm`, wait (bounded) until it has taken effect
+    /// ([`child::took_effect`]). True if sent (and, with `confirm`, done).
+    pub(super) fn signal_agent(&mut self, i: usize, sig: RemoteSignal, confirm: bool) -> bool {
+        let a = &self.agents[i];
+        if !a.remote {
+            let pid = a.pid;
+            let sent = child::send_signal(pid, sig.number());
+            return sent && (!confirm || wait_for(SIGNAL_CONFIRM, || child::took_effect(pid, sig)));
+        }
+        let id = self.faults.next_signal;
+        self.faults.next_signal += 1;
+        let req = SignalRequest {
+            id,
+            agent: i,
+            signal: sig,
+        };
+        self.events.send(&Event::Signal(req));
+        if !confirm {
+            return true;
+        }
+        let mut answer = None;
+        let (events, early) = (&mut *self.events, &mut self.early_lines);
+        wait_for(SIGNAL_CONFIRM, || {
+            events.pump();
+            for line in child::take_commands() {
+                match ipc_types::from_line::<PlantRequest>(&line) {
+                    Ok(PlantRequest {
+                        command: PlantCommand::Signalled(s),
+                        ..
+                    }) if s.id == id => answer = Some(s),
+                    _ => early.push(line),
+                }
+            }
+            answer.is_some()
+        });
+        match answer {
+            Some(s) if s.done => true,
+            Some(s) => {
+                tracing::warn!("follower {}: {sig:?} on its host: {}", i + 1, s.message);
+                false
+            }
+            None => {
+                tracing::warn!(
+                    "follower {}: its host did not confirm {sig:?} within {} s",
+                    i + 1,
+                    SIGNAL_CONFIRM.as_secs()
+                );
+                false
+            }
+        }
+    }
+
     /// Declare agent `i` dead at tick `k` (no waiting, failsafe from now on).
     /// `live`: not scripted — a live `kill` fault is added to the report with
     /// its detection latency (from the orchestrator's SIGKILL of this very
@@ -174,6 +239,17 @@ impl Rt<'_> {
     fn begin_restart(&mut self, i: usize, k: u64) {
         let a = &self.agents[i];
         if !a.dead || a.restarting.is_some() {
+            return;
+        }
+        if a.remote {
+            let t = self.t_of(k);
+            self.faults.note(
+                k,
+                format!(
+                    "t={t:.3} follower {}: not restarted (it runs on another host); stays dead",
+                    i + 1
+                ),
+            );
             return;
         }
         let old = a.pid;
@@ -380,6 +456,12 @@ impl Rt<'_> {
                 self.declare_dead(agent, k, reason.clone(), true, tracks);
                 Ok(format!("follower {} dead: {reason}", agent + 1))
             }
+            PlantCommand::Signalled(s) => Ok(format!(
+                "follower {}: a late answer to signal request {} ({:?}): ignored",
+                s.agent + 1,
+                s.id,
+                s.signal
+            )),
             PlantCommand::Joined { agent, pid, ports } => match self.agents.get_mut(agent) {
                 Some(a) if a.restarting.is_some() => {
                     a.joined = Some((pid, ports));
@@ -408,6 +490,12 @@ impl Rt<'_> {
             .ok_or_else(|| format!("no follower {}", i + 1))?;
         if a.restarting.is_some() {
             return Err(format!("follower {} is being restarted already", i + 1));
+        }
+        if a.remote {
+            return Err(format!(
+                "follower {} runs on another host: restarts there are not supported yet",
+                i + 1
+            ));
         }
         if !a.dead {
             if child::pid_alive(a.pid) {
@@ -503,25 +591,15 @@ impl Rt<'_> {
             }
             match tr.action {
                 Action::Kill(agent) if !self.agents[agent].dead => {
-                    let pid = self.agents[agent].pid;
-                    let sent = self.agents[agent].signal(libc::SIGKILL);
-                    if lockstep && sent {
-                        // It must not see world k: wait until it is gone.
-                        wait_for(Duration::from_secs(2), || !child::pid_alive(pid));
-                    }
+                    // Lockstep: it must not see world k; wait until it is gone.
+                    self.signal_agent(agent, RemoteSignal::Kill, lockstep);
                     self.faults.set_detection(track, onset);
                     self.faults
                         .note(k, format!("t={t:.3} follower {}: killed", agent + 1));
                     self.declare_dead(agent, k, "killed (fault)".into(), false, tracks);
                 }
                 Action::Stall(agent) if !self.agents[agent].dead => {
-                    let pid = self.agents[agent].pid;
-                    let sent = self.agents[agent].signal(libc::SIGSTOP);
-                    if lockstep && sent {
-                        wait_for(Duration::from_secs(2), || {
-                            !matches!(child::proc_state(pid), Some('R' | 'S' | 'D'))
-                        });
-                    }
+                    self.signal_agent(agent, RemoteSignal::Stop, lockstep);
                     self.faults.set_detection(track, onset);
                     self.agents[agent].stalled = true;
                 }
@@ -540,7 +618,7 @@ impl Rt<'_> {
                         if lockstep {
                             self.faults.resume_after_publish.push(agent);
                         } else {
-                            a.signal(libc::SIGCONT);
+                            self.signal_agent(agent, RemoteSignal::Cont, false);
                         }
                     }
                 }
@@ -566,7 +644,7 @@ impl Rt<'_> {
     /// whose newest world is now `k`.
     pub(super) fn after_publish(&mut self) {
         for i in std::mem::take(&mut self.faults.resume_after_publish) {
-            self.agents[i].signal(libc::SIGCONT);
+            self.signal_agent(i, RemoteSignal::Cont, false);
         }
     }
 }

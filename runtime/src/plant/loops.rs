@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use dynamics::Plant;
-use ipc_types::{command_flags, AgentLive, CommandMsg, PlantStatus, WorldMsg};
+use ipc_types::{command_flags, AgentLive, CommandMsg, PlantStatus, RemoteSignal, WorldMsg};
 use state::{World, V3};
 use swarm::failsafe::{Applied, Delivered};
 
@@ -220,7 +220,7 @@ pub(super) fn lockstep(
                         rt.declare_dead(i, k, "process gone".into(), true, &mut tracks);
                     } else if backoff.elapsed() > timeout {
                         // Fenced: it must not come back with stale state.
-                        let fenced = if rt.agents[i].signal(libc::SIGKILL) {
+                        let fenced = if rt.signal_agent(i, RemoteSignal::Kill, false) {
                             "killed (fenced)"
                         } else {
                             "given up on"

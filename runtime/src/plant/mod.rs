@@ -91,8 +91,8 @@ use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use ipc_types::{
     control, AgentPorts, CommandMsg, ControlMsg, DeadAgent, Intrusions, LaunchConfig, Percentiles,
-    PlantCommand, PlantDone, PlantEvent, PlantRequest, Role, ServiceNames, MAX_FOLLOWERS,
-    MAX_OBSTACLES, PLANT_NODE,
+    PlantCommand, PlantDone, PlantEvent, PlantRequest, RemoteSignal, Role, ServiceNames,
+    MAX_FOLLOWERS, MAX_OBSTACLES, PLANT_NODE,
 };
 use scenario::Mode;
 use swarm::failsafe::Applied;
@@ -143,7 +143,7 @@ struct AgentState {
     pid: u32,
     /// On another host ([`LaunchConfig::bridge`]): `pid` is the bridge that
     /// stands for it here, which is never signalled (it carries the other
-    /// remote agents too).
+    /// remote agents too); signals go to that host ([`Rt::signal_agent`]).
     remote: bool,
     /// Its publishers: commands from any other are dropped.
     ports: AgentPorts,
@@ -172,12 +172,6 @@ struct AgentState {
 }
 
 impl AgentState {
-    /// Send `sig` to the agent's process; false if not sent (a remote
-    /// agent, or no such process).
-    fn signal(&self, sig: i32) -> bool {
-        !self.remote && child::send_signal(self.pid, sig)
-    }
-
     /// The plant waits for (lockstep) / expects (realtime) a command of this agent.
     fn expected(&self) -> bool {
         !self.dead && !self.stalled
@@ -468,9 +462,9 @@ fn shut_down(
         b.ring();
     }
     // A stalled agent must be able to see the stop.
-    for a in &rt.agents {
-        if a.stalled && !a.dead {
-            a.signal(libc::SIGCONT);
+    for i in 0..rt.agents.len() {
+        if rt.agents[i].stalled && !rt.agents[i].dead {
+            rt.signal_agent(i, RemoteSignal::Cont, false);
         }
     }
     let (metrics, mcap) = recorder.finish()?;
