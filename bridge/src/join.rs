@@ -19,6 +19,7 @@ use scenario::Scenario;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
+use crate::flight::Flight;
 use crate::keys::{Keys, ANY_JOIN};
 use crate::plan::Plan;
 use crate::pump::{publisher, Pump, BRIDGE_NODE};
@@ -91,7 +92,8 @@ pub fn run(
         .create::<ipc::Service>()
         .map_err(|e| BridgeError::iox("node", e))?;
     let names = ServiceNames::new(&ids.run_id, sc.n_followers());
-    let mut pump = Pump::open(&node, &names, &session, &keys, &plan)?;
+    let flight = Flight::start(&session, &keys, &b.deployment, &opts.host, &plan)?;
+    let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight)?;
     if launch.mode == scenario::Mode::Realtime {
         pump.set_bell(
             Bell::create(&ids.iox_root).map_err(|e| BridgeError::Protocol(e.to_string()))?,

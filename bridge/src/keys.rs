@@ -8,6 +8,7 @@
 //! | `safeswarm/R/event` | an agent's report line (JSON) | agents' hosts → plant host |
 //! | `safeswarm/R/done/<host>` | the host id | a host whose agents have all exited |
 //! | `safeswarm/R/signal/<host>` | `SignalRequest` (JSON) | plant host → the follower's host |
+//! | `safeswarm/R/ping/<host>` | queryable: an empty answer (round trips) | any bridge → `host`'s bridge |
 //! | `safeswarm/R/signalled` | `SignalAnswer` (JSON) | the follower's host → plant host |
 //! | `safeswarm/R/join` | queryable: `Hello` → `Grant` | joining host → plant host |
 //! | `safeswarm/R/alive` | liveliness token | plant host's bridge |
@@ -52,6 +53,10 @@ impl Keys {
     /// The plant's signal requests for `host`'s followers.
     pub fn signal(&self, host: &str) -> String {
         self.under(&format!("signal/{host}"))
+    }
+    /// The queryable of `host`'s bridge that answers pings.
+    pub fn ping(&self, host: &str) -> String {
+        self.under(&format!("ping/{host}"))
     }
     /// The hosts' answers to signal requests.
     pub fn signalled(&self) -> String {

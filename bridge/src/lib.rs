@@ -24,6 +24,7 @@
 //! the router forwards an estimate between two other hosts before it
 //! delivers the command sent after it.
 
+mod flight;
 pub mod join;
 pub mod keys;
 pub mod plan;

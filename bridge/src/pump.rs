@@ -18,6 +18,7 @@ use runtime::wait::{Backoff, WaitPolicy};
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
+use crate::flight::Flight;
 use crate::keys::Keys;
 use crate::plan::{Plan, Service};
 use crate::wire::Wire;
@@ -63,7 +64,7 @@ impl<T: Wire + ZeroCopySend> Out for OutPort<T> {
             if self.gate {
                 self.held.push(m);
             } else {
-                put(&self.publisher, &m)?;
+                put(&self.publisher, m)?;
             }
         }
         Ok(n)
@@ -71,19 +72,23 @@ impl<T: Wire + ZeroCopySend> Out for OutPort<T> {
 
     fn flush(&mut self) -> Result<(), BridgeError> {
         for m in std::mem::take(&mut self.held) {
-            put(&self.publisher, &m)?;
+            put(&self.publisher, m)?;
         }
         Ok(())
     }
 }
 
-fn put<T: Wire>(p: &zenoh::pubsub::Publisher<'static>, m: &T) -> Result<(), BridgeError> {
+/// Put `m`, its send stamp turned into its age now ([`Wire::to_age`]).
+fn put<T: Wire>(p: &zenoh::pubsub::Publisher<'static>, mut m: T) -> Result<(), BridgeError> {
+    m.to_age(runtime::wait::monotonic_ns());
     p.put(m.bytes().to_vec()).wait().map_err(BridgeError::zenoh)
 }
 
 /// One inbound service: its iceoryx2 publisher on this host.
 trait In {
-    fn publish(&mut self, bytes: &[u8]) -> Result<(), BridgeError>;
+    /// Publish a payload that arrived at `at_ns` after `flight_ns` in
+    /// flight ([`Wire::restamp_from_age`]).
+    fn publish(&mut self, bytes: &[u8], at_ns: u64, flight_ns: u64) -> Result<(), BridgeError>;
     /// The publisher's id: what this host's receivers must accept.
     fn id(&self) -> PortId;
 }
@@ -102,7 +107,7 @@ impl<T: Wire + ZeroCopySend> In for InPort<T> {
         PortId::of(self.publisher.id())
     }
 
-    fn publish(&mut self, bytes: &[u8]) -> Result<(), BridgeError> {
+    fn publish(&mut self, bytes: &[u8], at_ns: u64, flight_ns: u64) -> Result<(), BridgeError> {
         let Some(mut m) = T::from_bytes(bytes) else {
             return Err(BridgeError::Protocol(format!(
                 "{}: a payload of {} bytes, not {} (a different build?)",
@@ -111,6 +116,7 @@ impl<T: Wire + ZeroCopySend> In for InPort<T> {
                 size_of::<T>()
             )));
         };
+        m.restamp_from_age(at_ns, flight_ns);
         if let Some(f) = &self.rewrite {
             f(&mut m);
         }
@@ -145,7 +151,10 @@ pub(crate) struct Pump {
     gates: Vec<(Service, Box<dyn Out>)>,
     others: Vec<Box<dyn Out>>,
     inbound: Vec<(Service, Box<dyn In>)>,
-    rx: Receiver<(usize, Vec<u8>)>,
+    /// (inbound index, payload, CLOCK_MONOTONIC ns when Zenoh delivered it).
+    rx: Receiver<(usize, Vec<u8>, u64)>,
+    /// The flight time of estimates from other hosts.
+    flight: Flight,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     peers: PeerTable,
     /// Realtime on a joining host: this host's tick bell, rung after each
@@ -168,11 +177,17 @@ impl Pump {
         session: &Session,
         keys: &Keys,
         plan: &Plan,
+        flight: Flight,
     ) -> Result<Self, BridgeError> {
         let (tx, rx) = crossbeam_channel::unbounded();
         let mut subscribers = Vec::new();
         for (idx, s) in plan.inbound.iter().enumerate() {
-            subscribers.push(subscribe(session, key_of(keys, *s), idx, tx.clone())?);
+            subscribers.push(subscribe_stamped(
+                session,
+                key_of(keys, *s),
+                idx,
+                tx.clone(),
+            )?);
         }
         let port = PortName::new(BRIDGE_NODE).map_err(|e| BridgeError::iox("port name", e))?;
         let peers: PeerTable = Rc::new(RefCell::new(vec![PortId::default(); names.followers()]));
@@ -229,6 +244,7 @@ impl Pump {
             others,
             inbound,
             rx,
+            flight,
             _subscribers: subscribers,
             peers,
             bell: None,
@@ -314,9 +330,13 @@ impl Pump {
         for (_, g) in &mut self.gates {
             g.flush()?;
         }
-        while let Ok((idx, bytes)) = self.rx.try_recv() {
+        while let Ok((idx, bytes, at_ns)) = self.rx.try_recv() {
             if let Some((s, p)) = self.inbound.get_mut(idx) {
-                p.publish(&bytes)?;
+                let flight_ns = match *s {
+                    Service::Estimate(j) => self.flight.of(j),
+                    _ => 0,
+                };
+                p.publish(&bytes, at_ns, flight_ns)?;
                 self.ticking |= *s == Service::World;
                 if matches!(s, Service::World | Service::Control) {
                     if let Some(b) = &self.bell {
@@ -367,6 +387,24 @@ pub(crate) fn subscribe(
         .declare_subscriber(key)
         .callback(move |sample| {
             let _ = tx.send((idx, sample.payload().to_bytes().into_owned()));
+        })
+        .wait()
+        .map_err(BridgeError::zenoh)
+}
+
+/// Like [`subscribe`], with the time (CLOCK_MONOTONIC ns) Zenoh delivered
+/// each payload.
+fn subscribe_stamped(
+    session: &Session,
+    key: String,
+    idx: usize,
+    tx: Sender<(usize, Vec<u8>, u64)>,
+) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            let at = runtime::wait::monotonic_ns();
+            let _ = tx.send((idx, sample.payload().to_bytes().into_owned(), at));
         })
         .wait()
         .map_err(BridgeError::zenoh)

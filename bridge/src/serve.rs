@@ -24,6 +24,7 @@ use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
+use crate::flight::Flight;
 use crate::keys::Keys;
 use crate::plan::{Plan, Service};
 use crate::pump::{subscribe, Pump, BRIDGE_NODE};
@@ -86,7 +87,9 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
         .map_err(|e| BridgeError::iox("node", e))?;
     let names = ServiceNames::new(&cfg.run.run_id, sc.n_followers());
     let plan = Plan::new(sc, &b.deployment, &b.deployment.plant_host);
-    let mut pump = Pump::open(&node, &names, &session, &keys, &plan)?;
+    let here = &b.deployment.plant_host;
+    let flight = Flight::start(&session, &keys, &b.deployment, here, &plan)?;
+    let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight)?;
     let signals = Forward::open(&session, &keys, &b.deployment)?;
     events.send(&BridgeEvent::Ports(remote_ports(
         &pump,

@@ -35,6 +35,30 @@ pub(crate) unsafe trait Wire: Copy + Default + std::fmt::Debug + 'static {
         }
         Some(m)
     }
+
+    /// The sender's send stamp (its host's CLOCK_MONOTONIC, ns) that
+    /// receivers compare with their own clock, if the message has one.
+    /// On Zenoh it is the message's age when its host's bridge put it
+    /// ([`Wire::to_age`]); the receiving bridge makes it a stamp of its
+    /// own clock again ([`Wire::restamp_from_age`]).
+    fn stamp(&mut self) -> Option<&mut u64> {
+        None
+    }
+
+    /// Going out at `now_ns`: the stamp becomes the age.
+    fn to_age(&mut self, now_ns: u64) {
+        if let Some(s) = self.stamp() {
+            *s = now_ns.saturating_sub(*s);
+        }
+    }
+
+    /// Arrived at `at_ns` after `flight_ns` in flight: the age becomes a
+    /// stamp of this host's clock, as if sent here that long ago.
+    fn restamp_from_age(&mut self, at_ns: u64, flight_ns: u64) {
+        if let Some(s) = self.stamp() {
+            *s = at_ns.saturating_sub(*s).saturating_sub(flight_ns);
+        }
+    }
 }
 
 // SAFETY: each is `repr(C)` plain data (see `ipc_types::messages`).
@@ -42,7 +66,11 @@ unsafe impl Wire for WorldMsg {}
 unsafe impl Wire for LeaderMsg {}
 unsafe impl Wire for ControlMsg {}
 unsafe impl Wire for LinkFaultMsg {}
-unsafe impl Wire for EstimateMsg {}
+unsafe impl Wire for EstimateMsg {
+    fn stamp(&mut self) -> Option<&mut u64> {
+        Some(&mut self.sent_ns)
+    }
+}
 unsafe impl Wire for CommandMsg {}
 unsafe impl Wire for PeerMsg {}
 
@@ -67,5 +95,27 @@ mod tests {
         };
         w.followers[1].p = [1.5, -2.0, 3.25];
         assert_eq!(WorldMsg::from_bytes(w.bytes()), Some(w));
+    }
+
+    #[test]
+    fn an_estimate_crosses_as_its_age_and_lands_as_a_stamp_of_the_receiver() {
+        // Sent at 1_000 on its host, put by the bridge at 1_300 (age 300),
+        // delivered on another host at 50_000 after 200 in flight.
+        let mut e = EstimateMsg {
+            sent_ns: 1_000,
+            ..Default::default()
+        };
+        e.to_age(1_300);
+        assert_eq!(e.sent_ns, 300);
+        e.restamp_from_age(50_000, 200);
+        // A receiver reading it at 50_100 sees 600: 300 + 200 + 100.
+        assert_eq!(50_100 - e.sent_ns, 600);
+        // A command keeps its stamp (the plant compares it on its own host).
+        let mut c = CommandMsg {
+            sent_ns: 7,
+            ..Default::default()
+        };
+        c.to_age(100);
+        assert_eq!(c.sent_ns, 7);
     }
 }
