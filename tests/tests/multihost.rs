@@ -125,6 +125,19 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
 
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
+    // Followers 1 and 3 hear only followers of the other host: their link
+    // ages were restamped on arrival (age at send-out + half the bridges'
+    // round trip), so they are a tick's wall time or so (an age that
+    // reached an agent unrestamped would read as ~the machine's uptime).
+    for i in [0, 2] {
+        let p50 = s["agent_link_us"][i]["p50"].as_f64();
+        assert!(
+            p50.is_some_and(|us| us > 0.0 && us < 1e6),
+            "follower {}: link_us p50 {p50:?}: {}",
+            i + 1,
+            s["agent_link_us"]
+        );
+    }
     // Every receiver accepted the bridges' publishers for the followers of
     // the other host (and dropped nothing): no intrusion on either host.
     let faults = s["faults"].as_array().expect("faults");

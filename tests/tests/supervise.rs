@@ -148,9 +148,8 @@ fn a_killed_plant_leaves_whole_rows_and_a_summary_of_what_was_known() {
 /// then, and it drops its progress reports instead of waiting. The build
 /// before this one blocked once the pipe was full, ~20 s into the stop
 /// (measured on this machine class, this test's timing: 12 896 overruns,
-/// 10.2 s late; this build: 116 overruns, 5 ms); the bound here is
-/// generous for a noisy machine (a quiet run has 8-330 overruns in 30 s,
-/// README "Performance").
+/// 10.2 s late; this build: 116 overruns, 5 ms; a quiet run has 8-330
+/// overruns in 30 s, README "Performance").
 #[test]
 fn a_stopped_orchestrator_does_not_stall_the_realtime_plant() {
     let _g = serial();
@@ -184,9 +183,13 @@ fn a_stopped_orchestrator_does_not_stall_the_realtime_plant() {
         .as_f64()
         .unwrap_or(f64::NAN)
         / 1e3;
+    // A plant that blocks on the full pipe is seconds late at once (10.2 s
+    // in the build that did); a busy host makes many short overruns (a
+    // loaded VM here: 17 000-19 000 of at most 74 ms, and 2 900 in 10 s
+    // without any stop), so the largest lateness is what tells them apart.
     assert!(
-        overruns < 3000,
-        "{overruns} plant overruns (largest lateness {lateness_ms:.0} ms): the plant waited on the stopped orchestrator"
+        lateness_ms < 1000.0,
+        "{overruns} plant overruns, the largest {lateness_ms:.0} ms late: the plant waited on the stopped orchestrator"
     );
     assert!(
         s["dropped_reports"].as_u64().is_some_and(|n| n > 0),
