@@ -4,8 +4,8 @@
 # Every run of `orchestrator up` has the iceoryx2 prefix `ss<pid>x<nonce>_`
 # and the root <base>/ss<pid>x<nonce>/, where <base> is
 # $XDG_RUNTIME_DIR/safeswarm (if that directory is usable) or
-# /dev/shm/safeswarm-<uid> (/tmp/safeswarm-<uid> without /dev/shm). The
-# orchestrator holds flock on <root>/owner.lock for the whole run. A run removes its own files when it ends, and the next run
+# /tmp/safeswarm-<uid>. The orchestrator holds flock on <root>/owner.lock for
+# the whole run. A run removes its own files when it ends, and the next run
 # removes those of runs whose lock is free (e.g. after a SIGKILL). This
 # script does the same by hand with flock(1): it removes a root and the
 # run's /dev/shm files only while it holds that root's lock itself.
@@ -35,7 +35,6 @@ if [ -z "$base" ]; then
         base=$xdg/safeswarm
     else
         base=/tmp/safeswarm-$(id -u)
-        [ -d /dev/shm ] && base=/dev/shm/safeswarm-$(id -u)
     fi
 fi
 command -v flock >/dev/null || { echo "clean-shm.sh: needs flock(1) (util-linux)" >&2; exit 1; }

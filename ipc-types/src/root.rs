@@ -3,11 +3,7 @@
 //!
 //! Every user has one base directory: `$XDG_RUNTIME_DIR/safeswarm` when
 //! `XDG_RUNTIME_DIR` is usable (the user's own, owner-only directory), else
-//! `/dev/shm/safeswarm-<uid>` (a tmpfs, like `XDG_RUNTIME_DIR` on a
-//! desktop: iceoryx2 creates and opens a dozen files per process, and on a
-//! disk file system that made a 64-agent run's set-up 4.0 s instead of
-//! 2.5 s), or `/tmp/safeswarm-<uid>` where there is no `/dev/shm`. It is
-//! created 0700 whatever the umask and checked
+//! `/tmp/safeswarm-<uid>`. It is created 0700 whatever the umask and checked
 //! before every use: a symlink, another owner or any group/other permission
 //! bit is refused ([`check_private`]).
 //!
@@ -36,9 +32,8 @@ use crate::launch::{list_prefixed, run_id_of, RunIds, SHM_DIR};
 pub const LOCK_NAME: &str = "owner.lock";
 /// The lock file in the base directory that serialises creating and sweeping.
 const SWEEP_LOCK_NAME: &str = "sweep.lock";
-/// Parents of the base directory when `XDG_RUNTIME_DIR` is not usable: the
-/// first that is a directory.
-const FALLBACKS: [&str; 2] = ["/dev/shm", "/tmp"];
+/// Parent of the base directory when `XDG_RUNTIME_DIR` is not usable.
+const TMP: &str = "/tmp";
 /// The only mode a base directory or run root may have.
 const DIR_MODE: u32 = 0o700;
 /// Mode of the lock files.
@@ -132,16 +127,11 @@ pub fn ensure_private_dir(path: &Path) -> Result<(), RootError> {
     check_private(path)
 }
 
-/// Which base directory to use, given `XDG_RUNTIME_DIR`, the uid and the
-/// fallback parent directories that exist.
-fn pick_base(xdg_runtime_dir: Option<&Path>, uid: u32, fallbacks: &[&Path]) -> PathBuf {
+/// Which base directory to use, given `XDG_RUNTIME_DIR` and the uid.
+fn pick_base(xdg_runtime_dir: Option<&Path>, uid: u32) -> PathBuf {
     match xdg_runtime_dir {
         Some(d) if d.is_absolute() && check_private(d).is_ok() => d.join("safeswarm"),
-        _ => fallbacks
-            .first()
-            .copied()
-            .unwrap_or(Path::new("/tmp"))
-            .join(format!("safeswarm-{uid}")),
+        _ => Path::new(TMP).join(format!("safeswarm-{uid}")),
     }
 }
 
@@ -149,12 +139,7 @@ fn pick_base(xdg_runtime_dir: Option<&Path>, uid: u32, fallbacks: &[&Path]) -> P
 /// checked.
 pub fn base_dir() -> Result<PathBuf, RootError> {
     let xdg = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from);
-    let fallbacks: Vec<&Path> = FALLBACKS
-        .iter()
-        .map(Path::new)
-        .filter(|p| p.is_dir())
-        .collect();
-    let base = pick_base(xdg.as_deref(), euid(), &fallbacks);
+    let base = pick_base(xdg.as_deref(), euid());
     ensure_private_dir(&base)?;
     Ok(base)
 }
@@ -399,17 +384,13 @@ mod tests {
         let d = tempfile::tempdir().expect("tempdir");
         let xdg = d.path().join("run-user");
         ensure_private_dir(&xdg).expect("xdg");
-        let both = [Path::new("/dev/shm"), Path::new("/tmp")];
-        assert_eq!(pick_base(Some(&xdg), 7, &both), xdg.join("safeswarm"));
-        let shm = PathBuf::from("/dev/shm/safeswarm-7");
-        assert_eq!(pick_base(None, 7, &both), shm);
-        assert_eq!(pick_base(Some(Path::new("relative")), 7, &both), shm);
-        assert_eq!(pick_base(Some(&d.path().join("missing")), 7, &both), shm);
-        std::fs::set_permissions(&xdg, Permissions::from_mode(0o755)).expect("chmod");
-        assert_eq!(pick_base(Some(&xdg), 7, &both), shm);
+        assert_eq!(pick_base(Some(&xdg), 7), xdg.join("safeswarm"));
         let tmp = PathBuf::from("/tmp/safeswarm-7");
-        assert_eq!(pick_base(None, 7, &both[1..]), tmp, "no /dev/shm");
-        assert_eq!(pick_base(None, 7, &[]), tmp);
+        assert_eq!(pick_base(None, 7), tmp);
+        assert_eq!(pick_base(Some(Path::new("relative")), 7), tmp);
+        assert_eq!(pick_base(Some(&d.path().join("missing")), 7), tmp);
+        std::fs::set_permissions(&xdg, Permissions::from_mode(0o755)).expect("chmod");
+        assert_eq!(pick_base(Some(&xdg), 7), tmp);
     }
 
     /// What an orchestrator killed with SIGKILL leaves: the root and its
