@@ -186,19 +186,7 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
         .collect();
     assert_eq!(reported, [0, 1, 2, 3], "{c}");
 
-    let mut run_pids = agents[..2].to_vec();
-    run_pids.push(plant);
-    o.assert_clean(&run_pids);
-    let remote = join.agents();
-    assert!(
-        wait_until(Duration::from_secs(3), || remote.iter().all(|&p| !alive(p))),
-        "agents of the other host still alive"
-    );
-    assert!(
-        run_files(join.pid).is_empty(),
-        "the other host's iceoryx2 files were left: {:?}",
-        run_files(join.pid)
-    );
+    both_hosts_clean(&mut o, &join, plant, &agents, true);
 }
 
 /// Realtime over two hosts: the joining host's agents wait on that host's
@@ -285,14 +273,30 @@ fn vanished_host(mode: &str, duration: &str) {
     }
 
     let (plant, agents) = pids(&s);
+    // The killed daemon could not remove its iceoryx2 files (its drop in
+    // this test sweeps them).
+    both_hosts_clean(&mut o, &join, plant, &agents, false);
+}
+
+/// Nothing of either host is left: the plant host's run (its plant,
+/// followers 1 and 2 of `agents`, every process `o` saw, its files) and the
+/// joined host's agents, and with `remote_files` its iceoryx2 files.
+fn both_hosts_clean(o: &mut Orch, join: &Join, plant: u32, agents: &[u32], remote_files: bool) {
     let mut run_pids = agents[..2].to_vec();
     run_pids.push(plant);
     o.assert_clean(&run_pids);
     let remote = join.agents();
     assert!(
         wait_until(Duration::from_secs(5), || remote.iter().all(|&p| !alive(p))),
-        "agents of the vanished host still alive"
+        "agents of the other host still alive"
     );
+    if remote_files {
+        assert!(
+            run_files(join.pid).is_empty(),
+            "the other host's iceoryx2 files were left: {:?}",
+            run_files(join.pid)
+        );
+    }
 }
 
 /// paper.toml with `faults` (TOML `[[faults]]` tables) appended, in `dir`.
@@ -476,14 +480,7 @@ fn scripted_stall_and_kill_of_a_remote_follower_equal_in_process() {
         .collect();
     assert_eq!(dead, [(2, "killed (fault)")], "{s}");
     let (plant, agents) = pids(&s);
-    let mut run_pids = agents[..2].to_vec();
-    run_pids.push(plant);
-    o.assert_clean(&run_pids);
-    assert!(
-        run_files(join.pid).is_empty(),
-        "the other host's iceoryx2 files were left: {:?}",
-        run_files(join.pid)
-    );
+    both_hosts_clean(&mut o, &join, plant, &agents, true);
 }
 
 /// Scripted link faults on graph edges whose ends are on different hosts
