@@ -22,6 +22,18 @@ fn up_split(dir: &Path, mode: &str, duration: &str) -> (Orch, String) {
     up_deployed(dir, &paper(), DEPLOY, mode, duration)
 }
 
+/// `orchestrator join` of `scenario` as host `lab2` (its output under
+/// `dir/lab2`) on `endpoint`, for `duration` s.
+fn join_lab2(dir: &Path, scenario: &Path, endpoint: &str, duration: &str) -> Join {
+    Join::start(
+        scenario,
+        endpoint,
+        "lab2",
+        &dir.join("lab2"),
+        &["--duration", duration],
+    )
+}
+
 /// `orchestrator up` of `scenario` deployed as `deploy` (the file's text).
 fn up_deployed(
     dir: &Path,
@@ -99,13 +111,7 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
         stranger.output()
     );
 
-    let mut join = Join::start(
-        &paper(),
-        &endpoint,
-        "lab2",
-        &dir.path().join("lab2"),
-        &["--duration", duration],
-    );
+    let mut join = join_lab2(dir.path(), &paper(), &endpoint, duration);
     assert!(
         join.wait_for_agents(2, Duration::from_secs(60)),
         "the join did not start followers 3 and 4:\n{}",
@@ -216,13 +222,7 @@ fn vanished_host(mode: &str, duration: &str) {
     let _g = serial();
     let dir = tempfile::tempdir().expect("temp dir");
     let (mut o, endpoint) = up_split(dir.path(), mode, duration);
-    let mut join = Join::start(
-        &paper(),
-        &endpoint,
-        "lab2",
-        &dir.path().join("lab2"),
-        &["--duration", duration],
-    );
+    let mut join = join_lab2(dir.path(), &paper(), &endpoint, duration);
     assert!(
         join.wait_for_agents(2, Duration::from_secs(30)),
         "the join did not start followers 3 and 4:\n{}",
@@ -419,13 +419,7 @@ fn scripted_stall_and_kill_of_a_remote_follower_equal_in_process() {
     let reference = in_process(dir.path(), &sc, duration);
 
     let (mut o, endpoint) = up_deployed(dir.path(), &sc, DEPLOY, "lockstep", duration);
-    let mut join = Join::start(
-        &sc,
-        &endpoint,
-        "lab2",
-        &dir.path().join("lab2"),
-        &["--duration", duration],
-    );
+    let mut join = join_lab2(dir.path(), &sc, &endpoint, duration);
     assert!(
         join.wait_for_agents(2, Duration::from_secs(60)),
         "the join did not start followers 3 and 4:\n{}",
@@ -502,13 +496,7 @@ fn link_faults_on_bridged_links_equal_in_process() {
     );
     let reference = in_process(dir.path(), &sc, duration);
     let (mut o, endpoint) = up_deployed(dir.path(), &sc, DEPLOY, "lockstep", duration);
-    let mut join = Join::start(
-        &sc,
-        &endpoint,
-        "lab2",
-        &dir.path().join("lab2"),
-        &["--duration", duration],
-    );
+    let mut join = join_lab2(dir.path(), &sc, &endpoint, duration);
     let st = o.wait(Duration::from_secs(120));
     assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
     assert!(
@@ -615,13 +603,7 @@ fn live_stall_and_kill_of_remote_followers() {
     let _g = serial();
     let dir = tempfile::tempdir().expect("temp dir");
     let (mut o, endpoint) = up_split(dir.path(), "realtime", "3");
-    let mut join = Join::start(
-        &paper(),
-        &endpoint,
-        "lab2",
-        &dir.path().join("lab2"),
-        &["--duration", "3"],
-    );
+    let mut join = join_lab2(dir.path(), &paper(), &endpoint, "3");
     assert!(
         join.wait_for_agents(2, Duration::from_secs(30)),
         "{}",
