@@ -20,11 +20,11 @@ use crate::BridgeError;
 const PING_WITHIN: Duration = Duration::from_millis(200);
 
 /// Half the round trip to each other host this host's bridge receives
-/// estimates from, kept up to date by a thread.
+/// from, kept up to date by a thread.
 pub(crate) struct Flight {
-    /// Per follower (0-based): the index of its host in `half_rtt_ns`
-    /// (None: on this host, or nothing of it comes in).
-    slot_of: Vec<Option<usize>>,
+    /// Per inbound service of the plan (its index in `Plan::inbound`):
+    /// the index of the host it comes from in `half_rtt_ns`.
+    slot_of: Vec<usize>,
     /// Per pinged host: half the smallest round trip of the last
     /// measurement, ns (0 until measured).
     half_rtt_ns: Arc<Vec<AtomicU64>>,
@@ -35,8 +35,8 @@ pub(crate) struct Flight {
 
 impl Flight {
     /// Answer the other bridges' pings to host `here`, and measure the
-    /// round trip to the host of each follower whose estimates `plan`
-    /// brings in.
+    /// round trip to each host that something of `plan`'s inbound side
+    /// comes from.
     pub(crate) fn start(
         session: &Session,
         keys: &Keys,
@@ -55,22 +55,17 @@ impl Flight {
             .wait()
             .map_err(BridgeError::zenoh)?;
         let mut hosts: Vec<String> = Vec::new();
-        let mut slot_of: Vec<Option<usize>> = Vec::new();
+        let mut slot_of: Vec<usize> = Vec::with_capacity(plan.inbound.len());
         for s in &plan.inbound {
-            if let Service::Estimate(j) = *s {
-                let h = deployment.host_of(j).to_string();
-                let slot = match hosts.iter().position(|x| *x == h) {
-                    Some(p) => p,
-                    None => {
-                        hosts.push(h);
-                        hosts.len() - 1
-                    }
-                };
-                if slot_of.len() <= j {
-                    slot_of.resize(j + 1, None);
+            let h = source_host(deployment, *s);
+            let slot = match hosts.iter().position(|x| x == h) {
+                Some(p) => p,
+                None => {
+                    hosts.push(h.to_string());
+                    hosts.len() - 1
                 }
-                slot_of[j] = Some(slot);
-            }
+            };
+            slot_of.push(slot);
         }
         let half_rtt_ns: Arc<Vec<AtomicU64>> =
             Arc::new((0..hosts.len()).map(|_| AtomicU64::new(0)).collect());
@@ -93,14 +88,12 @@ impl Flight {
         })
     }
 
-    /// The flight time of follower `j`'s messages to this host, ns (0:
-    /// not known yet).
-    pub(crate) fn of(&self, j: usize) -> u64 {
+    /// The flight time to this host of the plan's inbound service number
+    /// `inbound`, ns (0: not known yet).
+    pub(crate) fn of(&self, inbound: usize) -> u64 {
         self.slot_of
-            .get(j)
-            .copied()
-            .flatten()
-            .and_then(|s| self.half_rtt_ns.get(s))
+            .get(inbound)
+            .and_then(|&s| self.half_rtt_ns.get(s))
             .map_or(0, |x| x.load(Ordering::Relaxed))
     }
 }
@@ -110,6 +103,17 @@ impl Drop for Flight {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
+        }
+    }
+}
+
+/// The host `s` comes from: the plant's for the plant's services, the
+/// follower's own for its estimate and command.
+fn source_host(deployment: &Deployment, s: Service) -> &str {
+    match s {
+        Service::Estimate(j) | Service::Command(j) => deployment.host_of(j),
+        Service::World | Service::Leader | Service::Control | Service::Faults | Service::Peers => {
+            &deployment.plant_host
         }
     }
 }
@@ -148,4 +152,24 @@ fn ping(session: &Session, key: &str) -> Option<Duration> {
     let reply = replies.recv().ok()?;
     reply.result().ok()?;
     Some(t.elapsed())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_plants_services_come_from_its_host_and_a_followers_from_its_own() {
+        let d = scenario::parse_deployment(
+            "plant = \"base\"\n[hosts.base]\n[hosts.lab2]\nfollowers = [3, 4]\n",
+            "d.toml",
+            4,
+        )
+        .expect("deployment");
+        assert_eq!(source_host(&d, Service::World), "base");
+        assert_eq!(source_host(&d, Service::Peers), "base");
+        assert_eq!(source_host(&d, Service::Command(2)), "lab2", "follower 3");
+        assert_eq!(source_host(&d, Service::Estimate(3)), "lab2", "follower 4");
+        assert_eq!(source_host(&d, Service::Estimate(0)), "base", "follower 1");
+    }
 }

@@ -22,7 +22,7 @@ use zenoh::{Session, Wait};
 use crate::flight::Flight;
 use crate::keys::{Keys, ANY_JOIN};
 use crate::plan::Plan;
-use crate::pump::{publisher, Pump, BRIDGE_NODE};
+use crate::pump::{publisher, Bells, Pump, BRIDGE_NODE};
 use crate::signal::Signaller;
 use crate::{scenario_digest, BridgeError, Grant, Hello, VERSION};
 
@@ -93,12 +93,17 @@ pub fn run(
         .map_err(|e| BridgeError::iox("node", e))?;
     let names = ServiceNames::new(&ids.run_id, sc.n_followers());
     let flight = Flight::start(&session, &keys, &b.deployment, &opts.host, &plan)?;
-    let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight)?;
-    if launch.mode == scenario::Mode::Realtime {
-        pump.set_bell(
-            Bell::create(&ids.iox_root).map_err(|e| BridgeError::Protocol(e.to_string()))?,
-        );
-    }
+    // Realtime: this host's bells; its worlds come from this bridge.
+    let bells = if launch.mode == scenario::Mode::Realtime {
+        let bell = Bell::create(&ids.iox_root)?;
+        Some(Bells {
+            bell: Arc::new(bell),
+            rings_ticks: true,
+        })
+    } else {
+        None
+    };
+    let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight, bells)?;
 
     // This host's agents accept the plant's services from this bridge.
     let local = LaunchConfig {
@@ -198,7 +203,7 @@ fn register(
     hello: &Hello,
 ) -> Result<(Session, Grant, LaunchConfig), BridgeError> {
     let deadline = Instant::now() + opts.wait;
-    let payload = serde_json::to_vec(hello).map_err(|e| BridgeError::Protocol(e.to_string()))?;
+    let payload = serde_json::to_vec(hello)?;
     let session = loop {
         match crate::zconfig::open_client(&opts.connect) {
             Ok(s) => break s,

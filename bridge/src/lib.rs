@@ -45,6 +45,8 @@ pub enum BridgeError {
     Ipc(#[from] ipc_types::IpcError),
     #[error(transparent)]
     Root(#[from] ipc_types::RootError),
+    #[error(transparent)]
+    Bell(#[from] ipc_types::bell::BellError),
     #[error("iceoryx2 {what}: {message}")]
     Iceoryx { what: String, message: String },
     #[error("{0}")]

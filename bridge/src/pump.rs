@@ -6,6 +6,8 @@
 use std::cell::RefCell;
 use std::fmt::Debug;
 use std::rc::Rc;
+use std::sync::Arc;
+use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender};
 use iceoryx2::node::Node;
@@ -146,6 +148,22 @@ fn announce_here(table: &PeerTable) -> Rewrite<PeerMsg> {
     })
 }
 
+/// Realtime: the host's bells ([`ipc_types::bell`]). The bridge sleeps on
+/// the bridge chime between passes, which this host's processes ring after
+/// they publish and its Zenoh subscribers when a sample arrives.
+#[derive(Clone)]
+pub(crate) struct Bells {
+    pub(crate) bell: Arc<Bell>,
+    /// Ring the tick chime after each world and control message published
+    /// here (a joining host, whose worlds come from the bridge).
+    pub(crate) rings_ticks: bool,
+}
+
+/// The longest sleep of a realtime bridge between passes: what it does
+/// besides moving samples (signal requests, reports, a host's loss) waits
+/// at most this long.
+const REALTIME_NAP: Duration = Duration::from_millis(1);
+
 /// Every port of one host's bridge, and the Zenoh samples that came in.
 pub(crate) struct Pump {
     gates: Vec<(Service, Box<dyn Out>)>,
@@ -153,13 +171,14 @@ pub(crate) struct Pump {
     inbound: Vec<(Service, Box<dyn In>)>,
     /// (inbound index, payload, CLOCK_MONOTONIC ns when Zenoh delivered it).
     rx: Receiver<(usize, Vec<u8>, u64)>,
-    /// The flight time of estimates from other hosts.
+    /// The flight time of what comes in from other hosts.
     flight: Flight,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     peers: PeerTable,
-    /// Realtime on a joining host: this host's tick bell, rung after each
-    /// world and control message published here.
-    bell: Option<Bell>,
+    /// Realtime: this host's bells ([`Bells`]).
+    bells: Option<Bells>,
+    /// The bridge chime as the last pass began ([`Pump::pace`]).
+    seen: u32,
     /// A world has gone through: the run's tick loop has begun.
     ticking: bool,
     /// The run's scheduling policy has been applied.
@@ -178,15 +197,18 @@ impl Pump {
         keys: &Keys,
         plan: &Plan,
         flight: Flight,
+        bells: Option<Bells>,
     ) -> Result<Self, BridgeError> {
         let (tx, rx) = crossbeam_channel::unbounded();
         let mut subscribers = Vec::new();
+        let knock = bells.as_ref().map(|b| Arc::clone(&b.bell));
         for (idx, s) in plan.inbound.iter().enumerate() {
             subscribers.push(subscribe_stamped(
                 session,
                 key_of(keys, *s),
                 idx,
                 tx.clone(),
+                knock.clone(),
             )?);
         }
         let port = PortName::new(BRIDGE_NODE).map_err(|e| BridgeError::iox("port name", e))?;
@@ -247,7 +269,8 @@ impl Pump {
             flight,
             _subscribers: subscribers,
             peers,
-            bell: None,
+            bells,
+            seen: 0,
             ticking: false,
             scheduled: false,
             backoff: Backoff::new(WaitPolicy::SETUP),
@@ -282,25 +305,25 @@ impl Pump {
         }
     }
 
-    /// Ring `bell` after each world and control message published here.
-    pub(crate) fn set_bell(&mut self, bell: Bell) {
-        self.bell = Some(bell);
-    }
-
-    /// After a pass that moved `moved` messages: poll again at once, or
-    /// back off (as the run's processes do: set-up, then lockstep). Once
-    /// the tick loop of a lockstep run has begun, the run's scheduling
-    /// policy (`runtime::sched`) for every thread of this process. A
-    /// realtime run's bridges keep the normal policy: a polling bridge and
-    /// Zenoh's threads under SCHED_FIFO beside the run's agents missed
-    /// 4446 of 5000 ticks of the paper split over two hosts on 2 cores,
-    /// 1347 under the normal policy (README, "Over several hosts").
+    /// After a pass that moved `moved` messages: go on at once, or wait.
+    /// Lockstep: back off as the run's processes do (yield-poll, then
+    /// nap). Realtime: sleep on the bridge chime ([`Bells`]), at most
+    /// [`REALTIME_NAP`]. Once the tick loop has begun, the run's
+    /// scheduling policy for every thread of this process, Zenoh's
+    /// included (`runtime::sched`, [`Seat::Bridge`]: realtime, above the
+    /// agents, since it sleeps rather than polls).
+    ///
+    /// [`Seat::Bridge`]: runtime::sched::Seat::Bridge
     pub(crate) fn pace(&mut self, moved: usize, cfg: &LaunchConfig) {
         if self.ticking && !self.scheduled {
             self.scheduled = true;
-            if cfg.mode == scenario::Mode::Lockstep {
-                policy_for_every_thread(cfg);
+            policy_for_every_thread(cfg);
+        }
+        if let Some(b) = &self.bells {
+            if moved == 0 {
+                b.bell.bridge().wait(self.seen, REALTIME_NAP);
             }
+            return;
         }
         if moved > 0 {
             let policy = if self.ticking {
@@ -317,6 +340,11 @@ impl Pump {
     /// One pass: outbound (gates last), then every inbound sample that
     /// arrived. Returns how many messages moved.
     pub(crate) fn step(&mut self) -> Result<usize, BridgeError> {
+        // Read before the pass: a ring during it moves the word, and the
+        // sleep in `pace` then returns at once.
+        if let Some(b) = &self.bells {
+            self.seen = b.bell.bridge().current();
+        }
         let mut n = 0;
         for (s, g) in &mut self.gates {
             let k = g.take()?;
@@ -332,15 +360,11 @@ impl Pump {
         }
         while let Ok((idx, bytes, at_ns)) = self.rx.try_recv() {
             if let Some((s, p)) = self.inbound.get_mut(idx) {
-                let flight_ns = match *s {
-                    Service::Estimate(j) => self.flight.of(j),
-                    _ => 0,
-                };
-                p.publish(&bytes, at_ns, flight_ns)?;
+                p.publish(&bytes, at_ns, self.flight.of(idx))?;
                 self.ticking |= *s == Service::World;
                 if matches!(s, Service::World | Service::Control) {
-                    if let Some(b) = &self.bell {
-                        b.ring();
+                    if let Some(b) = self.bells.as_ref().filter(|b| b.rings_ticks) {
+                        b.bell.tick().ring();
                     }
                 }
                 n += 1;
@@ -393,18 +417,22 @@ pub(crate) fn subscribe(
 }
 
 /// Like [`subscribe`], with the time (CLOCK_MONOTONIC ns) Zenoh delivered
-/// each payload.
+/// each payload; rings the bridge chime of `knock` after each.
 fn subscribe_stamped(
     session: &Session,
     key: String,
     idx: usize,
     tx: Sender<(usize, Vec<u8>, u64)>,
+    knock: Option<Arc<Bell>>,
 ) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
     session
         .declare_subscriber(key)
         .callback(move |sample| {
             let at = runtime::wait::monotonic_ns();
             let _ = tx.send((idx, sample.payload().to_bytes().into_owned(), at));
+            if let Some(b) = &knock {
+                b.bridge().ring();
+            }
         })
         .wait()
         .map_err(BridgeError::zenoh)
@@ -454,13 +482,13 @@ fn out_port<T: Wire + ZeroCopySend + Debug>(
     }))
 }
 
-/// The run's scheduling policy (`runtime::sched`: lockstep SCHED_RR for
-/// every process of the run) for every thread of this process, Zenoh's
-/// included: a bridge under the normal policy would wait for the run's
-/// polling processes to nap. Best effort; a refusal is logged.
+/// The run's scheduling policy for a bridge (`runtime::sched`) for every
+/// thread of this process, Zenoh's included: a bridge under the normal
+/// policy would wait for the run's polling processes to nap. Threads
+/// Zenoh starts later inherit it. Best effort; a refusal is logged.
 fn policy_for_every_thread(cfg: &LaunchConfig) {
     use runtime::sched::{policy_for, Policy, Seat};
-    let (class, p) = match policy_for(cfg.mode, Seat::Agent, cfg.rt_priority) {
+    let (class, p) = match policy_for(cfg.mode, Seat::Bridge, cfg.rt_priority) {
         Policy::Normal => return,
         Policy::RoundRobin(p) => (libc::SCHED_RR, p),
         Policy::Fifo(p) => (libc::SCHED_FIFO, p),

@@ -62,7 +62,11 @@ pub(crate) unsafe trait Wire: Copy + Default + std::fmt::Debug + 'static {
 }
 
 // SAFETY: each is `repr(C)` plain data (see `ipc_types::messages`).
-unsafe impl Wire for WorldMsg {}
+unsafe impl Wire for WorldMsg {
+    fn stamp(&mut self) -> Option<&mut u64> {
+        Some(&mut self.published_ns)
+    }
+}
 unsafe impl Wire for LeaderMsg {}
 unsafe impl Wire for ControlMsg {}
 unsafe impl Wire for LinkFaultMsg {}
@@ -71,7 +75,11 @@ unsafe impl Wire for EstimateMsg {
         Some(&mut self.sent_ns)
     }
 }
-unsafe impl Wire for CommandMsg {}
+unsafe impl Wire for CommandMsg {
+    fn stamp(&mut self) -> Option<&mut u64> {
+        Some(&mut self.sent_ns)
+    }
+}
 unsafe impl Wire for PeerMsg {}
 
 #[cfg(test)]
@@ -98,7 +106,7 @@ mod tests {
     }
 
     #[test]
-    fn an_estimate_crosses_as_its_age_and_lands_as_a_stamp_of_the_receiver() {
+    fn a_stamp_crosses_as_its_age_and_lands_as_a_stamp_of_the_receiver() {
         // Sent at 1_000 on its host, put by the bridge at 1_300 (age 300),
         // delivered on another host at 50_000 after 200 in flight.
         let mut e = EstimateMsg {
@@ -110,12 +118,26 @@ mod tests {
         e.restamp_from_age(50_000, 200);
         // A receiver reading it at 50_100 sees 600: 300 + 200 + 100.
         assert_eq!(50_100 - e.sent_ns, 600);
-        // A command keeps its stamp (the plant compares it on its own host).
+        // A world and a command cross the same way; a leader has no stamp.
+        let mut w = WorldMsg {
+            published_ns: 1_000,
+            ..Default::default()
+        };
+        w.to_age(1_050);
+        w.restamp_from_age(9_000, 100);
+        assert_eq!(w.published_ns, 8_850);
         let mut c = CommandMsg {
             sent_ns: 7,
             ..Default::default()
         };
         c.to_age(100);
-        assert_eq!(c.sent_ns, 7);
+        assert_eq!(c.sent_ns, 93);
+        let mut l = LeaderMsg {
+            tick: 3,
+            ..Default::default()
+        };
+        let before = l;
+        l.to_age(100);
+        assert_eq!(l, before);
     }
 }

@@ -1,8 +1,19 @@
-//! The tick bell of a realtime run: one 32-bit word in a shared file of the
-//! run's root, which the plant rings (bumps and `FUTEX_WAKE`s) after it
-//! publishes a world or the stop, and on which every waiting agent sleeps
-//! (`FUTEX_WAIT`). One system call of the plant wakes the whole swarm;
-//! an agent that waits burns no CPU.
+//! The bells of a realtime run: one shared page in the run's root holding
+//! two chimes, each a 32-bit futex word and a count of its sleepers.
+//!
+//! - **The tick chime.** The plant (on another host: that host's bridge)
+//!   rings it after it publishes a world or the stop, and every waiting
+//!   agent sleeps on it (`FUTEX_WAIT`). One system call wakes the whole
+//!   swarm; an agent that waits burns no CPU.
+//! - **The bridge chime** (a run over several hosts). Every process of the
+//!   host rings it after it publishes what a bridge may carry (the plant
+//!   its world, an agent its estimate and command), and so do the bridge's
+//!   own Zenoh callbacks when a sample of another host arrives; the
+//!   bridge sleeps on it between passes instead of polling.
+//!
+//! A ring bumps the word and makes the `FUTEX_WAKE` system call only when
+//! somebody sleeps on that chime, so ringing a chime nobody waits on (the
+//! bridge chime of a run on one host) costs two atomic operations.
 //!
 //! Measured on this project's machine class (2 vCPUs; `cargo run --release
 //! -p safeswarm-runtime --example wake_floor -- STRATEGY 64 10000 5 20 2
@@ -12,7 +23,7 @@
 //! 0.34–0.37 % and used 68 %. The iceoryx2 event the bell replaces sent one
 //! datagram per listener per tick.
 //!
-//! The word only says "look now": an agent reads it, polls its subscriber
+//! The word only says "look now": a waiter reads it, polls its subscribers
 //! and sleeps only while the word is unchanged, so a ring between the poll
 //! and the sleep is never lost; a sleep also ends after a timeout, so a
 //! missed ring costs at most that.
@@ -40,23 +51,76 @@ pub enum BellError {
     Io { path: PathBuf, err: io::Error },
 }
 
-/// A mapping of the run's bell word.
+/// One chime: the word a waiter sleeps on and how many sleep on it.
 #[derive(Debug)]
-pub struct Bell {
-    word: NonNull<AtomicU32>,
+#[repr(C, align(64))]
+pub struct Chime {
+    word: AtomicU32,
+    sleepers: AtomicU32,
 }
 
-// SAFETY: the mapping is shared memory that is only accessed through the
-// atomic word; it lives as long as the `Bell`.
+impl Chime {
+    /// The word now: pass it to [`Chime::wait`] after a poll found nothing.
+    #[inline]
+    pub fn current(&self) -> u32 {
+        self.word.load(Ordering::SeqCst)
+    }
+
+    /// Wake every waiter (after something they wait for was published).
+    #[inline]
+    pub fn ring(&self) {
+        self.word.fetch_add(1, Ordering::SeqCst);
+        // A sleeper counts itself before it compares the word in the
+        // kernel: if it is not counted yet, it will see the new word.
+        if self.sleepers.load(Ordering::SeqCst) != 0 {
+            // Errors: none that a caller could act on (the waiters time out).
+            let _ = futex::wake(&self.word, futex::Flags::empty(), i32::MAX as u32);
+        }
+    }
+
+    /// Sleep while the word still equals `seen`, at most `timeout`. Returns
+    /// early on a ring (or a signal); the caller polls again either way.
+    #[inline]
+    pub fn wait(&self, seen: u32, timeout: Duration) {
+        let ts = futex::Timespec {
+            tv_sec: timeout.as_secs() as i64,
+            tv_nsec: timeout.subsec_nanos() as i64,
+        };
+        self.sleepers.fetch_add(1, Ordering::SeqCst);
+        let _ = futex::wait(&self.word, futex::Flags::empty(), seen, Some(&ts));
+        self.sleepers.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// The shared page's layout.
+#[repr(C)]
+struct Page {
+    tick: Chime,
+    bridge: Chime,
+}
+
+const _: () = assert!(size_of::<Page>() <= LEN);
+
+/// A mapping of the run's bells.
+#[derive(Debug)]
+pub struct Bell {
+    page: NonNull<Page>,
+}
+
+// SAFETY: the mapping is shared memory that is only accessed through
+// atomics; it lives as long as the `Bell`.
 unsafe impl Send for Bell {}
+// SAFETY: as above: every access is atomic.
+unsafe impl Sync for Bell {}
 
 impl Bell {
-    /// The plant: create the bell in `root` (a new file, owner-only).
+    /// The plant (or a joining host's bridge): create the bells in `root`
+    /// (a new file, owner-only).
     pub fn create(root: &Path) -> Result<Bell, BellError> {
         Self::map(root, true)
     }
 
-    /// An agent: map the bell the plant created in `root`.
+    /// Any other process of the host: map the bells created in `root`.
     pub fn open(root: &Path) -> Result<Bell, BellError> {
         Self::map(root, false)
     }
@@ -96,40 +160,29 @@ impl Bell {
             )
         }
         .map_err(|e| io_err(e.into()))?;
-        let word = NonNull::new(ptr.cast::<AtomicU32>())
+        let page = NonNull::new(ptr.cast::<Page>())
             .ok_or_else(|| io_err(io::Error::other("mmap returned null")))?;
-        Ok(Bell { word })
+        Ok(Bell { page })
     }
 
-    fn word(&self) -> &AtomicU32 {
-        // SAFETY: the mapping is page-aligned, at least 4 bytes and lives
-        // while `self` does; a zero page is a valid AtomicU32.
-        unsafe { self.word.as_ref() }
+    fn page(&self) -> &Page {
+        // SAFETY: the mapping is page-aligned, at least size_of::<Page>()
+        // bytes and lives while `self` does; a zero page is a valid Page
+        // (atomics only).
+        unsafe { self.page.as_ref() }
     }
 
-    /// The word now: pass it to [`Bell::wait`] after a poll found nothing.
+    /// The tick chime: a world or the stop was published.
     #[inline]
-    pub fn current(&self) -> u32 {
-        self.word().load(Ordering::Acquire)
+    pub fn tick(&self) -> &Chime {
+        &self.page().tick
     }
 
-    /// Wake every waiter (after the world or the stop was published).
+    /// The bridge chime: something a bridge may carry was published or
+    /// arrived.
     #[inline]
-    pub fn ring(&self) {
-        self.word().fetch_add(1, Ordering::Release);
-        // Errors: none that a caller could act on (the waiters time out).
-        let _ = futex::wake(self.word(), futex::Flags::empty(), i32::MAX as u32);
-    }
-
-    /// Sleep while the word still equals `seen`, at most `timeout`. Returns
-    /// early on a ring (or a signal); the caller polls again either way.
-    #[inline]
-    pub fn wait(&self, seen: u32, timeout: Duration) {
-        let ts = futex::Timespec {
-            tv_sec: timeout.as_secs() as i64,
-            tv_nsec: timeout.subsec_nanos() as i64,
-        };
-        let _ = futex::wait(self.word(), futex::Flags::empty(), seen, Some(&ts));
+    pub fn bridge(&self) -> &Chime {
+        &self.page().bridge
     }
 }
 
@@ -137,7 +190,7 @@ impl Drop for Bell {
     fn drop(&mut self) {
         // SAFETY: the mapping made in `map`, unmapped once.
         unsafe {
-            let _ = munmap(self.word.as_ptr().cast(), LEN);
+            let _ = munmap(self.page.as_ptr().cast(), LEN);
         }
     }
 }
@@ -156,42 +209,69 @@ mod tests {
             Bell::create(dir.path()).is_err(),
             "a second plant cannot take over the bell"
         );
-        let seen = agent.current();
+        let seen = agent.tick().current();
         let t = std::thread::spawn(move || {
             let t0 = Instant::now();
-            while agent.current() == seen {
-                agent.wait(seen, Duration::from_secs(10));
+            while agent.tick().current() == seen {
+                agent.tick().wait(seen, Duration::from_secs(10));
             }
             t0.elapsed()
         });
         std::thread::sleep(Duration::from_millis(50));
-        plant.ring();
+        plant.tick().ring();
         let waited = t.join().unwrap();
         assert!(
             waited < Duration::from_secs(5),
             "woken by the ring, not the timeout"
         );
-        assert_eq!(plant.current(), seen.wrapping_add(1));
+        assert_eq!(plant.tick().current(), seen.wrapping_add(1));
     }
 
     #[test]
     fn a_stale_word_returns_at_once_and_a_quiet_bell_times_out() {
         let dir = tempfile::tempdir().unwrap();
         let b = Bell::create(dir.path()).unwrap();
-        let seen = b.current();
-        b.ring();
+        let seen = b.tick().current();
+        b.tick().ring();
         let t0 = Instant::now();
-        b.wait(seen, Duration::from_secs(10));
+        b.tick().wait(seen, Duration::from_secs(10));
         assert!(
             t0.elapsed() < Duration::from_secs(5),
             "the word moved: no sleep"
         );
         let t0 = Instant::now();
-        b.wait(b.current(), Duration::from_millis(20));
+        b.tick().wait(b.tick().current(), Duration::from_millis(20));
         assert!(
             t0.elapsed() >= Duration::from_millis(15),
             "slept until the timeout"
         );
+    }
+
+    #[test]
+    fn the_bridge_chime_wakes_its_sleeper_and_leaves_the_tick_alone() {
+        let dir = tempfile::tempdir().unwrap();
+        let agent = Bell::create(dir.path()).unwrap();
+        let bridge = Bell::open(dir.path()).unwrap();
+        let tick = agent.tick().current();
+        let seen = bridge.bridge().current();
+        let t = std::thread::spawn(move || {
+            let t0 = Instant::now();
+            while bridge.bridge().current() == seen {
+                bridge.bridge().wait(seen, Duration::from_secs(10));
+            }
+            (t0.elapsed(), bridge)
+        });
+        // Ring only once the bridge sleeps: the wake-up is the system call.
+        let t0 = Instant::now();
+        while agent.bridge().sleepers.load(Ordering::SeqCst) == 0 {
+            assert!(t0.elapsed() < Duration::from_secs(5), "never slept");
+            std::thread::yield_now();
+        }
+        agent.bridge().ring();
+        let (waited, bridge) = t.join().unwrap();
+        assert!(waited < Duration::from_secs(5), "woken by the ring");
+        assert_eq!(agent.tick().current(), tick, "the tick chime did not move");
+        assert_eq!(bridge.bridge().sleepers.load(Ordering::SeqCst), 0);
     }
 
     #[test]

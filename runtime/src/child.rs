@@ -189,7 +189,8 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
 /// is still starting the others.
 pub fn enter_tick_loop(cfg: &LaunchConfig) {
     let seat = match cfg.role {
-        ipc_types::Role::Plant | ipc_types::Role::Bridge => sched::Seat::Plant,
+        ipc_types::Role::Plant => sched::Seat::Plant,
+        ipc_types::Role::Bridge => sched::Seat::Bridge,
         ipc_types::Role::Agent(_) => sched::Seat::Agent,
     };
     let policy = sched::policy_for(cfg.mode, seat, cfg.rt_priority);

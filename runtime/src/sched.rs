@@ -23,6 +23,9 @@
 //!   one above them: the tick master preempts any agent the moment its
 //!   deadline comes, and it sleeps rather than polls while it waits
 //!   ([`above_agents`]), so it never holds a core the agents need;
+//! - **a host's bridge** (a run over several hosts) takes the plant's seat:
+//!   lockstep SCHED_RR with everyone, realtime SCHED_FIFO one above the
+//!   agents, since it sleeps on its bell between passes rather than polls;
 //! - where the system refuses a realtime policy (no CAP_SYS_NICE and no
 //!   RLIMIT_RTPRIO), the process stays under the normal policy and says so
 //!   in its log; the run is correct, only slower.
@@ -37,6 +40,9 @@ use serde::Serialize;
 pub enum Seat {
     Plant,
     Agent,
+    /// A run over several hosts: a host's bridge. It sleeps between
+    /// passes in realtime, so it sits with the plant, above the agents.
+    Bridge,
 }
 
 /// The policy a process asked for, or obtained.
@@ -71,7 +77,7 @@ pub fn policy_for(mode: Mode, seat: Seat, priority: Option<i32>) -> Policy {
     match (mode, seat) {
         (Mode::Lockstep, _) => Policy::RoundRobin(p),
         (Mode::Realtime, Seat::Agent) => Policy::Fifo(p),
-        (Mode::Realtime, Seat::Plant) => Policy::Fifo(p + 1),
+        (Mode::Realtime, Seat::Plant | Seat::Bridge) => Policy::Fifo(p + 1),
     }
 }
 
@@ -137,6 +143,15 @@ mod tests {
         assert_eq!(
             policy_for(Mode::Realtime, Seat::Plant, Some(10)),
             Policy::Fifo(11)
+        );
+        assert_eq!(
+            policy_for(Mode::Realtime, Seat::Bridge, Some(10)),
+            Policy::Fifo(11),
+            "a realtime bridge sleeps between passes: above the agents"
+        );
+        assert_eq!(
+            policy_for(Mode::Lockstep, Seat::Bridge, Some(1)),
+            Policy::RoundRobin(1)
         );
         assert_eq!(
             policy_for(Mode::Realtime, Seat::Plant, Some(99)),

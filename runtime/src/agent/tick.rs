@@ -150,6 +150,10 @@ impl<L: Law + Clone> TickLoop<L> {
             .command
             .send_copy(command)
             .map_err(|e| port_err("command send", e))?;
+        if let Some(b) = &self.ports.bell {
+            // A bridge on this host carries them on (two atomics when none waits).
+            b.bridge().ring();
+        }
         if self.step_ns.len() < self.step_ns.capacity() {
             self.step_ns.push(elapsed);
         }
@@ -332,7 +336,7 @@ impl<L: Law + Clone> TickLoop<L> {
         loop {
             // Read before the poll: a ring after it moves the word, and the
             // sleep below then returns at once.
-            let rung = self.ports.bell.as_ref().map(|b| b.current());
+            let rung = self.ports.bell.as_ref().map(|b| b.tick().current());
             if newest_world(&self.ports, held, next)? {
                 return Ok(None);
             }
@@ -347,7 +351,7 @@ impl<L: Law + Clone> TickLoop<L> {
                 return Ok(Some(exit_of(c)));
             }
             match (&self.ports.bell, rung) {
-                (Some(bell), Some(seen)) => backoff.idle(|nap| bell.wait(seen, nap)),
+                (Some(bell), Some(seen)) => backoff.idle(|nap| bell.tick().wait(seen, nap)),
                 _ => backoff.idle_sleep(),
             }
         }

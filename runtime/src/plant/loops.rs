@@ -284,9 +284,7 @@ pub(super) fn realtime(
             return Ok((k, None, applied.rejected()));
         }
         let t_pub = publish(rt.ports, &world, &mut msg)?;
-        if let Some(b) = &rt.ports.bell {
-            b.ring();
-        }
+        rt.ports.ring();
         while tracks.len() >= 4 {
             tracks.pop_front();
         }

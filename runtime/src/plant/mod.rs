@@ -458,9 +458,7 @@ fn shut_down(
         tick: ticks_done,
     };
     let _ = ports.control.send_copy(stop);
-    if let Some(b) = &ports.bell {
-        b.ring();
-    }
+    ports.ring();
     // A stalled agent must be able to see the stop.
     for i in 0..rt.agents.len() {
         if rt.agents[i].stalled && !rt.agents[i].dead {

@@ -36,8 +36,8 @@ pub(super) struct Ports {
     pub(super) commands: Vec<Subscriber<ipc::Service, CommandMsg, ()>>,
     /// `<run>/command/<i>` (named in intrusion reports).
     command_names: Vec<String>,
-    /// Realtime: rung after each world and the stop ([`ipc_types::bell`]).
-    pub(super) bell: Option<ipc_types::bell::Bell>,
+    /// Realtime: rung after each world and the stop ([`Ports::ring`]).
+    bell: Option<ipc_types::bell::Bell>,
 }
 
 pub(super) fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
@@ -114,6 +114,15 @@ pub(super) fn open_ports(
 }
 
 impl Ports {
+    /// Realtime, after a world or the stop was published: the agents'
+    /// tick chime and this host's bridge's ([`ipc_types::bell`]).
+    pub(super) fn ring(&self) {
+        if let Some(b) = &self.bell {
+            b.tick().ring();
+            b.bridge().ring();
+        }
+    }
+
     /// The plant's publishers, for the agents' launch configurations.
     pub(super) fn ids(&self) -> PlantPorts {
         PlantPorts {
