@@ -11,7 +11,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::{ipc, NodeBuilder, NodeName, SignalHandlingMode};
-use ipc_types::bell::Bell;
 use ipc_types::root::{base_dir, sweep_dead_runs};
 use ipc_types::{AgentEvent, LaunchConfig, Role, RunRoot, ServiceNames, PROTOCOL_VERSION};
 use orchestrator::multiproc::children::{ChildProc, Line};
@@ -93,16 +92,7 @@ pub fn run(
         .map_err(|e| BridgeError::iox("node", e))?;
     let names = ServiceNames::new(&ids.run_id, sc.n_followers());
     let flight = Flight::start(&session, &keys, &b.deployment, &opts.host, &plan)?;
-    // Realtime: this host's bells; its worlds come from this bridge.
-    let bells = if launch.mode == scenario::Mode::Realtime {
-        let bell = Bell::create(&ids.iox_root)?;
-        Some(Bells {
-            bell: Arc::new(bell),
-            rings_ticks: true,
-        })
-    } else {
-        None
-    };
+    let bells = Bells::of_host(launch.mode, &ids.iox_root, true)?;
     let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight, bells)?;
 
     // This host's agents accept the plant's services from this bridge.
@@ -203,7 +193,7 @@ fn register(
     hello: &Hello,
 ) -> Result<(Session, Grant, LaunchConfig), BridgeError> {
     let deadline = Instant::now() + opts.wait;
-    let payload = serde_json::to_vec(hello)?;
+    let payload = serde_json::to_vec(hello).map_err(|e| BridgeError::Protocol(e.to_string()))?;
     let session = loop {
         match crate::zconfig::open_client(&opts.connect) {
             Ok(s) => break s,

@@ -153,10 +153,35 @@ fn announce_here(table: &PeerTable) -> Rewrite<PeerMsg> {
 /// they publish and its Zenoh subscribers when a sample arrives.
 #[derive(Clone)]
 pub(crate) struct Bells {
-    pub(crate) bell: Arc<Bell>,
+    bell: Arc<Bell>,
     /// Ring the tick chime after each world and control message published
     /// here (a joining host, whose worlds come from the bridge).
-    pub(crate) rings_ticks: bool,
+    rings_ticks: bool,
+}
+
+impl Bells {
+    /// Realtime: the bells of the host whose iceoryx2 root is `root`. A
+    /// joining host's bridge creates them (its worlds come from it, so it
+    /// rings the tick chime); the plant's host's opens the plant's.
+    /// Lockstep: none (the bridge polls).
+    pub(crate) fn of_host(
+        mode: scenario::Mode,
+        root: &std::path::Path,
+        joining: bool,
+    ) -> Result<Option<Bells>, BridgeError> {
+        if mode != scenario::Mode::Realtime {
+            return Ok(None);
+        }
+        let bell = if joining {
+            Bell::create(root)?
+        } else {
+            Bell::open(root)?
+        };
+        Ok(Some(Bells {
+            bell: Arc::new(bell),
+            rings_ticks: joining,
+        }))
+    }
 }
 
 /// The longest sleep of a realtime bridge between passes: what it does

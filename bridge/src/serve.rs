@@ -18,7 +18,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::{ipc, NodeBuilder, NodeName, SignalHandlingMode};
-use ipc_types::bell::Bell;
 use ipc_types::{AgentPorts, BridgeEvent, LaunchConfig, RemotePorts, ServiceNames};
 use runtime::child::{self, EventWriter, Liveness};
 use zenoh::query::Query;
@@ -90,16 +89,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
     let plan = Plan::new(sc, &b.deployment, &b.deployment.plant_host);
     let here = &b.deployment.plant_host;
     let flight = Flight::start(&session, &keys, &b.deployment, here, &plan)?;
-    // Realtime: the plant's bells (it rings the tick chime itself).
-    let bells = if cfg.mode == scenario::Mode::Realtime {
-        let bell = Bell::open(&cfg.run.iox_root)?;
-        Some(Bells {
-            bell: Arc::new(bell),
-            rings_ticks: false,
-        })
-    } else {
-        None
-    };
+    let bells = Bells::of_host(cfg.mode, &cfg.run.iox_root, false)?;
     let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight, bells)?;
     let signals = Forward::open(&session, &keys, &b.deployment)?;
     events.send(&BridgeEvent::Ports(remote_ports(
