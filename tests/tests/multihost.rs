@@ -135,14 +135,18 @@ fn paper_split_over_two_hosts_equals_in_process_and_a_wrong_host_is_refused() {
     // ages were restamped on arrival (age at send-out + half the bridges'
     // round trip), so they are a tick's wall time or so (an age that
     // reached an agent unrestamped would read as ~the machine's uptime).
-    for i in [0, 2] {
-        let p50 = s["agent_link_us"][i]["p50"].as_f64();
-        assert!(
-            p50.is_some_and(|us| us > 0.0 && us < 1e6),
-            "follower {}: link_us p50 {p50:?}: {}",
-            i + 1,
-            s["agent_link_us"]
-        );
+    // Followers 3 and 4's worlds crossed the same way: their delay is the
+    // flight and the bridges' turns, not the uptime.
+    for (figure, followers) in [("agent_link_us", [0, 2]), ("agent_world_delay_us", [2, 3])] {
+        for i in followers {
+            let p50 = s[figure][i]["p50"].as_f64();
+            assert!(
+                p50.is_some_and(|us| us > 0.0 && us < 1e6),
+                "follower {}: {figure} p50 {p50:?}: {}",
+                i + 1,
+                s[figure]
+            );
+        }
     }
     // Every receiver accepted the bridges' publishers for the followers of
     // the other host (and dropped nothing): no intrusion on either host.
