@@ -3,8 +3,8 @@
 #
 # Every run of `orchestrator up` has the iceoryx2 prefix `ss<pid>x<nonce>_`
 # and the root <base>/ss<pid>x<nonce>/, where <base> is
-# $XDG_RUNTIME_DIR/safeswarm (if that directory is usable) or
-# /tmp/safeswarm-<uid>. The orchestrator holds flock on <root>/owner.lock for
+# $XDG_RUNTIME_DIR/safeswarm (if that directory is usable), else
+# /dev/shm/safeswarm-<uid>, else /tmp/safeswarm-<uid>. The orchestrator holds flock on <root>/owner.lock for
 # the whole run. A run removes its own files when it ends, and the next run
 # removes those of runs whose lock is free (e.g. after a SIGKILL). This
 # script does the same by hand with flock(1): it removes a root and the
@@ -33,6 +33,8 @@ if [ -z "$base" ]; then
     if [ -n "$xdg" ] && [ -d "$xdg" ] && [ ! -L "$xdg" ] && [ -O "$xdg" ] \
         && [ "$(stat -c %a "$xdg")" = 700 ]; then
         base=$xdg/safeswarm
+    elif [ -d /dev/shm ]; then
+        base=/dev/shm/safeswarm-$(id -u)
     else
         base=/tmp/safeswarm-$(id -u)
     fi
@@ -66,3 +68,7 @@ for root in "$base"/ss*x*; do
     removed=$((removed + 1))
 done
 [ "$removed" -gt 0 ] || echo "nothing to clean in $base"
+# The last one out removes the base (still holding its lock, as runs do).
+if [ "$dry" -eq 0 ] && [ "$(ls -A "$base")" = sweep.lock ]; then
+    rm -f -- "$base/sweep.lock" && rmdir -- "$base"
+fi

@@ -49,9 +49,7 @@ fn protocol(c: &mut Criterion) {
 fn iceoryx2_ops(c: &mut Criterion) {
     use iceoryx2::prelude::*;
     use ipc_types::{services, CommandMsg, RunRoot, ServiceNames};
-    let Ok(root) =
-        ipc_types::root::base_dir().and_then(|base| RunRoot::create(&base, std::process::id()))
-    else {
+    let Ok(root) = RunRoot::create(&ipc_types::root::base_dir(), std::process::id()) else {
         return;
     };
     let run = root.ids();

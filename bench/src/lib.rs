@@ -295,7 +295,7 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
     }
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
-    let base = ipc_types::root::base_dir().context("the iceoryx2 base directory")?;
+    let base = ipc_types::root::base_dir();
     let swept = ipc_types::root::sweep_dead_runs(&base).context("removing what dead runs left")?;
     let exe = std::env::current_exe().context("locating the orchestrator executable")?;
     let interrupted = Arc::new(AtomicBool::new(false));

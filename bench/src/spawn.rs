@@ -88,8 +88,7 @@ pub fn measure(m: &Measure) -> BenchResult {
             inproc::run(m.n, m.mode, m.ticks, m.warmup, DT_NS, &cpus, m.interrupted)
         }
         _ => {
-            let root = ipc_types::root::base_dir()
-                .and_then(|base| RunRoot::create(&base, std::process::id()));
+            let root = RunRoot::create(&ipc_types::root::base_dir(), std::process::id());
             let root = match root {
                 Ok(root) => root,
                 Err(e) => {

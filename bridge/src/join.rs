@@ -80,7 +80,7 @@ pub fn run(
         .wait()
         .map_err(BridgeError::zenoh)?;
 
-    let base = base_dir()?;
+    let base = base_dir();
     let _ = sweep_dead_runs(&base);
     let root = RunRoot::create(&base, std::process::id())?;
     let ids = root.ids().clone();

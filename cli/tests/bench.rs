@@ -28,7 +28,7 @@ fn pcts_ok(v: &Value, what: &str) {
 
 fn shm_files_of(pid: u32) -> Vec<String> {
     let prefix = format!("ss{pid}x");
-    let base = ipc_types::root::base_dir().expect("the iceoryx2 base directory");
+    let base = ipc_types::root::base_dir();
     let mut v = Vec::new();
     for dir in [Path::new("/dev/shm"), &base] {
         if let Ok(rd) = std::fs::read_dir(dir) {

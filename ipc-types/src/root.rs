@@ -3,16 +3,21 @@
 //!
 //! Every user has one base directory: `$XDG_RUNTIME_DIR/safeswarm` when
 //! `XDG_RUNTIME_DIR` is usable (the user's own, owner-only directory), else
-//! `/tmp/safeswarm-<uid>`. It is created 0700 whatever the umask and checked
-//! before every use: a symlink, another owner or any group/other permission
-//! bit is refused ([`check_private`]).
+//! `/dev/shm/safeswarm-<uid>` (tmpfs: a 64-agent run creates thousands of
+//! small iceoryx2 files, and on ext4 `/tmp` its set-up took 4.0 s against
+//! 2.5 s), else `/tmp/safeswarm-<uid>`. A run creates it (0700 whatever
+//! the umask) with its root, and it is checked before every use: a
+//! symlink, another owner or any group/other permission bit is refused
+//! ([`check_private`]). The last run to end removes it again
+//! ([`RunRoot`]'s drop), so nothing stays in `/dev/shm` between runs.
 //!
 //! A run's root `<base>/<run_id>/` is created 0700 and holds [`LOCK_NAME`],
 //! which the run's orchestrator keeps locked (`flock`) for the whole run: a
 //! run is dead exactly when that lock can be taken, whatever its pid looks
 //! like from another pid namespace. Creating a root and sweeping are
 //! serialised by a second lock, `<base>/sweep.lock`, so the sweep never sees
-//! a root whose lock is not taken yet.
+//! a root whose lock is not taken yet; removing the empty base takes it too,
+//! and a lock taken on a file that was unlinked meanwhile is taken again.
 //!
 //! iceoryx2 0.10 creates its own files with explicit modes (owner-only, or
 //! read-only for the group, inside the 0700 root), except one: the node
@@ -33,6 +38,8 @@ pub const LOCK_NAME: &str = "owner.lock";
 /// The lock file in the base directory that serialises creating and sweeping.
 const SWEEP_LOCK_NAME: &str = "sweep.lock";
 /// Parent of the base directory when `XDG_RUNTIME_DIR` is not usable.
+const SHM: &str = "/dev/shm";
+/// Parent of the base directory when neither is there.
 const TMP: &str = "/tmp";
 /// The only mode a base directory or run root may have.
 const DIR_MODE: u32 = 0o700;
@@ -127,21 +134,23 @@ pub fn ensure_private_dir(path: &Path) -> Result<(), RootError> {
     check_private(path)
 }
 
-/// Which base directory to use, given `XDG_RUNTIME_DIR` and the uid.
-fn pick_base(xdg_runtime_dir: Option<&Path>, uid: u32) -> PathBuf {
+/// Which base directory to use, given `XDG_RUNTIME_DIR`, the uid and the
+/// tmpfs for shared memory (`None`: none).
+fn pick_base(xdg_runtime_dir: Option<&Path>, uid: u32, shm: Option<&Path>) -> PathBuf {
     match xdg_runtime_dir {
         Some(d) if d.is_absolute() && check_private(d).is_ok() => d.join("safeswarm"),
-        _ => Path::new(TMP).join(format!("safeswarm-{uid}")),
+        _ => shm
+            .unwrap_or(Path::new(TMP))
+            .join(format!("safeswarm-{uid}")),
     }
 }
 
-/// This user's base directory (see the module docs), created if missing and
-/// checked.
-pub fn base_dir() -> Result<PathBuf, RootError> {
+/// This user's base directory (see the module docs). It may not exist:
+/// [`RunRoot::create`] creates it, the last run to end removes it.
+pub fn base_dir() -> PathBuf {
     let xdg = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from);
-    let base = pick_base(xdg.as_deref(), euid());
-    ensure_private_dir(&base)?;
-    Ok(base)
+    let shm = Path::new(SHM);
+    pick_base(xdg.as_deref(), euid(), shm.is_dir().then_some(shm))
 }
 
 /// Open (creating it 0600) the lock file `path`.
@@ -174,11 +183,58 @@ fn try_lock_for(f: &File, wait: Duration) -> io::Result<bool> {
     }
 }
 
-/// The sweep lock of `base`, or None if someone else held it for `wait`.
+/// The sweep lock of `base` (creating the base if it is missing), or None
+/// if someone else held it for `wait`. The lock taken is that of the file
+/// at `<base>/sweep.lock` now: one unlinked while this process waited for
+/// it (the base was removed, [`remove_base_if_empty`]) is taken again.
 fn lock_base(base: &Path, wait: Duration) -> Result<Option<File>, RootError> {
     let path = base.join(SWEEP_LOCK_NAME);
-    let f = open_lock(&path, true).map_err(io_err(&path))?;
-    Ok(try_lock_for(&f, wait).map_err(io_err(&path))?.then_some(f))
+    let t = Instant::now();
+    loop {
+        match ensure_private_dir(base) {
+            // Removed between its creation and its check: again.
+            Err(RootError::Io { err, .. })
+                if err.kind() == io::ErrorKind::NotFound && t.elapsed() < wait => {}
+            r => r?,
+        }
+        let f = match open_lock(&path, true) {
+            Ok(f) => f,
+            // The base was removed after it was ensured: again.
+            Err(e) if e.kind() == io::ErrorKind::NotFound && t.elapsed() < wait => continue,
+            Err(e) => return Err(io_err(&path)(e)),
+        };
+        if !try_lock_for(&f, wait.saturating_sub(t.elapsed())).map_err(io_err(&path))? {
+            return Ok(None);
+        }
+        if same_file(&f, &path) {
+            return Ok(Some(f));
+        }
+        if t.elapsed() >= wait {
+            return Ok(None);
+        }
+    }
+}
+
+/// `f` is the file at `path` (same device and inode).
+fn same_file(f: &File, path: &Path) -> bool {
+    match (f.metadata(), std::fs::symlink_metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+/// With `base`'s sweep lock held: remove the base if nothing but that lock
+/// is left in it (no run is live, and none is being created: creating
+/// holds the lock). Best effort.
+fn remove_base_if_empty(base: &Path) {
+    let Ok(entries) = std::fs::read_dir(base) else {
+        return;
+    };
+    if entries.flatten().any(|e| e.file_name() != SWEEP_LOCK_NAME) {
+        return;
+    }
+    let _ = std::fs::remove_file(base.join(SWEEP_LOCK_NAME));
+    let _ = std::fs::remove_dir(base);
 }
 
 /// A run's iceoryx2 root, created by this process and locked while the value
@@ -190,9 +246,9 @@ pub struct RunRoot {
 }
 
 impl RunRoot {
-    /// The root of a fresh run of `owner_pid` in `base` (0700, its lock taken).
+    /// The root of a fresh run of `owner_pid` in `base` (0700, its lock
+    /// taken), creating the base if it is missing.
     pub fn create(base: &Path, owner_pid: u32) -> Result<Self, RootError> {
-        check_private(base)?;
         let lock_path = base.join(SWEEP_LOCK_NAME);
         let Some(_base_lock) = lock_base(base, CREATE_WAIT)? else {
             return Err(RootError::Busy {
@@ -243,8 +299,14 @@ fn seal_node_counter(ids: &RunIds) -> Result<(), RootError> {
 }
 
 impl Drop for RunRoot {
+    /// The run's files, then the base if this was the last run in it.
     fn drop(&mut self) {
         self.ids.remove_files();
+        if let Some(base) = self.ids.iox_root.parent() {
+            if let Ok(Some(_lock)) = lock_base(base, SWEEP_WAIT) {
+                remove_base_if_empty(base);
+            }
+        }
     }
 }
 
@@ -284,9 +346,12 @@ pub fn is_live(ids: &RunIds) -> bool {
     matches!(lock_state(ids), LockState::Held)
 }
 
-/// The run roots in `base` (live or not), sorted by run id.
+/// The run roots in `base` (live or not), sorted by run id; none when the
+/// base does not exist.
 pub fn run_roots(base: &Path) -> Result<Vec<RunIds>, RootError> {
-    check_private(base)?;
+    if !base_exists(base)? {
+        return Ok(Vec::new());
+    }
     let mut roots = Vec::new();
     for e in std::fs::read_dir(base).map_err(io_err(base))?.flatten() {
         let name = e.file_name();
@@ -304,7 +369,9 @@ pub fn run_roots(base: &Path) -> Result<Vec<RunIds>, RootError> {
 /// orchestrator is gone, or never took it). Returns the run ids swept; none
 /// when another process keeps the sweep lock (the next run sweeps).
 pub fn sweep_dead_runs(base: &Path) -> Result<Vec<String>, RootError> {
-    check_private(base)?;
+    if !base_exists(base)? {
+        return Ok(Vec::new());
+    }
     let Some(_base_lock) = lock_base(base, SWEEP_WAIT)? else {
         return Ok(Vec::new());
     };
@@ -319,7 +386,16 @@ pub fn sweep_dead_runs(base: &Path) -> Result<Vec<String>, RootError> {
         drop(lock);
         swept.push(ids.run_id);
     }
+    remove_base_if_empty(base);
     Ok(swept)
+}
+
+/// Whether `base` exists, and if it does, that it is private.
+fn base_exists(base: &Path) -> Result<bool, RootError> {
+    match std::fs::symlink_metadata(base) {
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(false),
+        _ => check_private(base).map(|()| true),
+    }
 }
 
 #[cfg(test)]
@@ -384,13 +460,15 @@ mod tests {
         let d = tempfile::tempdir().expect("tempdir");
         let xdg = d.path().join("run-user");
         ensure_private_dir(&xdg).expect("xdg");
-        assert_eq!(pick_base(Some(&xdg), 7), xdg.join("safeswarm"));
-        let tmp = PathBuf::from("/tmp/safeswarm-7");
-        assert_eq!(pick_base(None, 7), tmp);
-        assert_eq!(pick_base(Some(Path::new("relative")), 7), tmp);
-        assert_eq!(pick_base(Some(&d.path().join("missing")), 7), tmp);
+        let shm = Some(Path::new("/dev/shm"));
+        assert_eq!(pick_base(Some(&xdg), 7, shm), xdg.join("safeswarm"));
+        let on_shm = PathBuf::from("/dev/shm/safeswarm-7");
+        assert_eq!(pick_base(None, 7, shm), on_shm);
+        assert_eq!(pick_base(Some(Path::new("relative")), 7, shm), on_shm);
+        assert_eq!(pick_base(Some(&d.path().join("missing")), 7, shm), on_shm);
+        assert_eq!(pick_base(None, 7, None), PathBuf::from("/tmp/safeswarm-7"));
         std::fs::set_permissions(&xdg, Permissions::from_mode(0o755)).expect("chmod");
-        assert_eq!(pick_base(Some(&xdg), 7), tmp);
+        assert_eq!(pick_base(Some(&xdg), 7, shm), on_shm);
     }
 
     /// What an orchestrator killed with SIGKILL leaves: the root and its
@@ -433,6 +511,45 @@ mod tests {
 
         drop(live);
         assert!(!live_root.exists(), "a run removes its own root");
+    }
+
+    #[test]
+    fn the_last_run_to_end_removes_the_base_and_the_next_makes_it_again() {
+        let d = tempfile::tempdir().expect("tempdir");
+        let base = d.path().join("base");
+        assert!(sweep_dead_runs(&base).expect("no base").is_empty());
+        assert!(run_roots(&base).expect("no base").is_empty());
+        assert!(!base.exists(), "looking does not create it");
+        let a = RunRoot::create(&base, 4_194_304 + 31).expect("first run");
+        let b = RunRoot::create(&base, 4_194_304 + 32).expect("second run");
+        assert_eq!(mode_of(&base), 0o700);
+        drop(a);
+        assert!(base.join(SWEEP_LOCK_NAME).exists(), "a run is live in it");
+        drop(b);
+        assert!(!base.exists(), "the last run to end removed it");
+        let c = RunRoot::create(&base, 4_194_304 + 33).expect("made again");
+        assert_eq!(run_roots(&base).expect("roots").len(), 1);
+        drop(c);
+        assert!(!base.exists());
+    }
+
+    #[test]
+    fn a_lock_on_an_unlinked_sweep_lock_does_not_count() {
+        let d = tempfile::tempdir().expect("tempdir");
+        let base = d.path().join("base");
+        let old = lock_base(&base, Duration::ZERO)
+            .expect("lock")
+            .expect("free");
+        let path = base.join(SWEEP_LOCK_NAME);
+        assert!(same_file(&old, &path));
+        // The base is removed and made again while `old` is still held.
+        remove_base_if_empty(&base);
+        assert!(!base.exists());
+        assert!(!same_file(&old, &path));
+        let new = lock_base(&base, Duration::ZERO)
+            .expect("lock")
+            .expect("the new file's lock is free");
+        assert!(same_file(&new, &path));
     }
 
     #[test]

@@ -469,7 +469,7 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
         }
         _ => None,
     };
-    let base = base_dir().context("the iceoryx2 base directory")?;
+    let base = base_dir();
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("creating {}", opts.out_dir.display()))?;
     let log_dir = opts.out_dir.join("logs");

@@ -38,7 +38,7 @@ fn scenario(dir: &Path) -> PathBuf {
 
 /// The ids of the live run of orchestrator `pid` (its root in the base directory).
 fn run_ids(pid: u32) -> Option<RunIds> {
-    let base = ipc_types::root::base_dir().ok()?;
+    let base = ipc_types::root::base_dir();
     let prefix = format!("ss{pid}x");
     let rd = std::fs::read_dir(&base).ok()?;
     rd.flatten().find_map(|e| {

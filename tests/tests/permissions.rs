@@ -93,7 +93,7 @@ fn under_umask_000_another_user_can_neither_reach_nor_command_a_run() {
         "the orchestrator runs under umask 000"
     );
 
-    let base = base_dir().expect("base dir");
+    let base = base_dir();
     assert_eq!(mode_of(&base), 0o700, "{}", base.display());
     let files = run_files(o.pid);
     let roots: Vec<&PathBuf> = files.iter().filter(|p| p.starts_with(&base)).collect();

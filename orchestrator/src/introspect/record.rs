@@ -87,7 +87,7 @@ impl RunRecord {
 
     /// The run's iceoryx2 ids (in this user's base directory).
     pub fn ids(&self) -> Result<RunIds> {
-        let base = base_dir().context("the iceoryx2 base directory")?;
+        let base = base_dir();
         Ok(RunIds::from_run_id(&base, &self.run_id))
     }
 
@@ -107,7 +107,7 @@ pub fn mode_name(mode: Mode) -> &'static str {
 
 /// This user's live runs, oldest first.
 pub fn live_runs() -> Result<Vec<RunRecord>> {
-    let base = base_dir().context("the iceoryx2 base directory")?;
+    let base = base_dir();
     let mut out = Vec::new();
     for ids in run_roots(&base).context("listing the run roots")? {
         // No record yet: the run is starting (or its orchestrator is older).

@@ -108,7 +108,7 @@ pub fn children_of(parent: u32) -> Vec<u32> {
 /// Files of runs owned by orchestrator `pid` in /dev/shm and the iceoryx2 roots.
 pub fn run_files(pid: u32) -> Vec<PathBuf> {
     let prefix = format!("ss{pid}x");
-    let base = ipc_types::root::base_dir().expect("the iceoryx2 base directory");
+    let base = ipc_types::root::base_dir();
     let mut v = Vec::new();
     for dir in [Path::new("/dev/shm"), &base] {
         if let Ok(rd) = std::fs::read_dir(dir) {
