@@ -4,8 +4,8 @@
 //! Every user has one base directory: `$XDG_RUNTIME_DIR/safeswarm` when
 //! `XDG_RUNTIME_DIR` is usable (the user's own, owner-only directory), else
 //! `/dev/shm/safeswarm-<uid>` (tmpfs: a 64-agent run creates thousands of
-//! small iceoryx2 files, and on ext4 `/tmp` its set-up took 4.0 s against
-//! 2.5 s), else `/tmp/safeswarm-<uid>`. A run creates it (0700 whatever
+//! small iceoryx2 files; its set-up took 2.5–2.7 s with the root on ext4
+//! `/tmp`, 1.4–2.1 s on tmpfs), else `/tmp/safeswarm-<uid>`. A run creates it (0700 whatever
 //! the umask) with its root, and it is checked before every use: a
 //! symlink, another owner or any group/other permission bit is refused
 //! ([`check_private`]). The last run to end removes it again
