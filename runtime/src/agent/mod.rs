@@ -192,6 +192,9 @@ fn connect(
     loop {
         // A restarted agent joins a running realtime swarm: worlds before
         // its admission are skipped.
+        if announced {
+            ports.connect_subscribers();
+        }
         if announced && newest_world(ports, &mut held, None)? {
             if let Some(world) = held.as_deref() {
                 ports.take_peers(world.peers_sent)?;

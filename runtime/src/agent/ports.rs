@@ -11,6 +11,7 @@ use anyhow::Result;
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::{
     agent_node_name, control, services, services::RunNames, AgentConnections, AgentPorts,
@@ -249,6 +250,29 @@ impl Gate {
 }
 
 impl Ports {
+    /// Set-up, once announced: connect every subscriber to the publishers
+    /// there are now (cheap when none came or went). Otherwise iceoryx2
+    /// connects them at the first receive, inside tick 0: with 64 agents
+    /// the first world took ~0.2 s.
+    pub(super) fn connect_subscribers(&self) {
+        let mut results = vec![
+            self.world.update_connections(),
+            self.control.update_connections(),
+            self.faults.update_connections(),
+            self.peers.update_connections(),
+        ];
+        if let Some((_, l)) = &self.leader {
+            results.push(l.update_connections());
+        }
+        results.extend(self.neighbours.iter().map(|n| n.sub.update_connections()));
+        for r in results {
+            if let Err(e) = r {
+                // The first receive tries again.
+                tracing::debug!("connecting a subscriber before tick 0: {e:?}");
+            }
+        }
+    }
+
     /// The leader's next sample of the plant (others are dropped).
     pub(super) fn next_leader(&self) -> Result<Option<LeaderMsg>> {
         let Some((_, sub)) = &self.leader else {

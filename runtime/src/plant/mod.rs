@@ -262,6 +262,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         diverged: None,
         early_lines: setup.other_lines,
     };
+    rt.ports.connect_all();
     rt.ports.announce_peers(&rt.agents);
 
     let mut stop_cause = setup.stop;

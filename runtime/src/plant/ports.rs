@@ -8,6 +8,7 @@ use anyhow::Result;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::{
     services, CommandMsg, ControlMsg, LeaderMsg, LinkFaultMsg, PeerMsg, PlantPorts, PortId,
@@ -120,6 +121,25 @@ impl Ports {
         if let Some(b) = &self.bell {
             b.tick().ring();
             b.bridge().ring();
+        }
+    }
+
+    /// Connect the plant's publishers to every subscriber there is now
+    /// (every agent has announced its ports). Otherwise iceoryx2 makes the
+    /// connections at the first send, inside tick 0.
+    pub(super) fn connect_all(&self) {
+        let results = [
+            self.world.port().update_connections(),
+            self.leader.update_connections(),
+            self.control.update_connections(),
+            self.faults.update_connections(),
+            self.peers.update_connections(),
+        ];
+        for r in results {
+            if let Err(e) = r {
+                // The first send tries again.
+                tracing::warn!("connecting a publisher before tick 0: {e:?}");
+            }
         }
     }
 
