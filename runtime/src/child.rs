@@ -183,10 +183,11 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
     Ok((cfg, events))
 }
 
-/// Enter the tick loop's scheduling policy (`crate::sched`). Called when
-/// the loop begins, not at start: during set-up (65 processes opening
-/// their ports) a realtime policy would only starve the orchestrator that
-/// is still starting the others.
+/// Enter the tick loop's scheduling policy (`crate::sched`): the plant
+/// when its loop begins, an agent once it has announced its ports (it then
+/// only naps until the first world). Not at start: during set-up (65
+/// processes opening their ports) a realtime policy would only starve the
+/// orchestrator that is still starting the others.
 pub fn enter_tick_loop(cfg: &LaunchConfig) {
     let seat = match cfg.role {
         ipc_types::Role::Plant => sched::Seat::Plant,

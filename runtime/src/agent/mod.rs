@@ -154,7 +154,6 @@ fn run<L: Law + Clone>(
         Ok(world) => Some(world),
         Err(exit) => return Ok(exit),
     };
-    child::enter_tick_loop(cfg);
     let mut agent = TickLoop::new(cfg, i, make(sc, i), ports, live);
     let exit = loop {
         let Some(world) = held.as_deref() else {
@@ -216,6 +215,12 @@ fn connect(
             let _ = ports.command.update_connections();
             events.send(&AgentEvent::Connected(ports.report.clone()));
             announced = true;
+            // The tick loop's policy now, not at the first world: an agent
+            // still under the normal policy then waits for the cores behind
+            // the plant and the agents that already run under SCHED_RR, and
+            // the first world of a 64-agent run reached the last agents
+            // ~0.15-0.18 s late. From here the agent only naps (1 ms).
+            child::enter_tick_loop(cfg);
         }
         if backoff.elapsed() > setup_timeout {
             bail!(
