@@ -42,6 +42,15 @@ impl WaitPolicy {
         spin_for: Duration::from_micros(200),
         nap: Duration::from_millis(1),
     };
+    /// An agent that has announced its ports, waiting for the first world
+    /// under the tick loop's (realtime) policy: naps only, and longer ones,
+    /// so that a swarm of them leaves the cores to the orchestrator that
+    /// is still starting agents (the first world is seen at most one nap
+    /// late, once).
+    pub const ANNOUNCED: WaitPolicy = WaitPolicy {
+        spin_for: Duration::ZERO,
+        nap: Duration::from_millis(4),
+    };
 }
 
 /// Back-off state of one wait. The clock starts at the first empty poll

@@ -32,7 +32,7 @@ mod ports;
 mod tick;
 
 use std::process::ExitCode;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use ::control::Law;
 use anyhow::{bail, Result};
@@ -188,6 +188,7 @@ fn connect(
     let mut announced = false;
     let mut backoff = Backoff::new(WaitPolicy::SETUP);
     let setup_timeout = Duration::from_secs(60);
+    let started = Instant::now();
     loop {
         // A restarted agent joins a running realtime swarm: worlds before
         // its admission are skipped.
@@ -219,10 +220,11 @@ fn connect(
             // still under the normal policy then waits for the cores behind
             // the plant and the agents that already run under SCHED_RR, and
             // the first world of a 64-agent run reached the last agents
-            // ~0.15-0.18 s late. From here the agent only naps (1 ms).
+            // ~0.15-0.18 s late. From here the agent only naps.
             child::enter_tick_loop(cfg);
+            backoff = Backoff::new(WaitPolicy::ANNOUNCED);
         }
-        if backoff.elapsed() > setup_timeout {
+        if started.elapsed() > setup_timeout {
             bail!(
                 "no world tick 0 after {} s (connected: {announced})",
                 setup_timeout.as_secs()
