@@ -220,7 +220,7 @@ fn connect(
             // still under the normal policy then waits for the cores behind
             // the plant and the agents that already run under SCHED_RR, and
             // the first world of a 64-agent run reached the last agents
-            // ~0.15-0.18 s late. From here the agent only naps.
+            // 0.18-0.5 s late (now 2-5 ms). From here the agent only naps.
             child::enter_tick_loop(cfg);
             backoff = Backoff::new(WaitPolicy::ANNOUNCED);
         }

@@ -252,8 +252,7 @@ impl Gate {
 impl Ports {
     /// Set-up, once announced: connect every subscriber to the publishers
     /// there are now (cheap when none came or went). Otherwise iceoryx2
-    /// connects them at the first receive, inside tick 0: with 64 agents
-    /// the first world took ~0.2 s.
+    /// connects them at the first receive, inside tick 0.
     pub(super) fn connect_subscribers(&self) {
         let mut results = vec![
             self.world.update_connections(),
