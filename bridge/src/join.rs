@@ -90,7 +90,7 @@ pub fn run(
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| BridgeError::iox("node", e))?;
-    let names = ServiceNames::new(&ids.run_id, sc.n_followers());
+    let names = ServiceNames::for_scenario(&ids.run_id, sc);
     let flight = Flight::start(&session, &keys, &b.deployment, &opts.host, &plan)?;
     let bells = Bells::of_host(launch.mode, &ids.iox_root, true)?;
     let mut pump = Pump::open(&node, &names, &session, &keys, &plan, flight, bells)?;

@@ -85,7 +85,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<(), BridgeError> 
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| BridgeError::iox("node", e))?;
-    let names = ServiceNames::new(&cfg.run.run_id, sc.n_followers());
+    let names = ServiceNames::for_scenario(&cfg.run.run_id, sc);
     let plan = Plan::new(sc, &b.deployment, &b.deployment.plant_host);
     let here = &b.deployment.plant_host;
     let flight = Flight::start(&session, &keys, &b.deployment, here, &plan)?;

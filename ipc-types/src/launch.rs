@@ -82,6 +82,17 @@ impl RunIds {
         cfg.defaults
             .publish_subscribe
             .subscriber_expired_connection_buffer = 4;
+        // iceoryx2 looks for dead nodes when a node is created or dropped
+        // (every node of the run) and when a service is opened (every node
+        // attached to it), reading and parsing each one's details: with 65
+        // processes that is quadratic, and it was most of a 64-agent run's
+        // set-up (1.3 s of 1.4 s) and shutdown. A run's nodes die only by a
+        // kill (a fault): a restarted agent, which takes a dead one's
+        // ports, searches ([`RunIds::iox_config_replacing`]); every run's
+        // files go with its root at the end.
+        cfg.global.node.cleanup_dead_nodes_on_creation = false;
+        cfg.global.node.cleanup_dead_nodes_on_destruction = false;
+        cfg.global.service.cleanup_dead_nodes_on_open = false;
         cfg.global.prefix =
             FileName::new(self.iox_prefix.as_bytes()).map_err(|e| IpcError::Config {
                 message: format!("prefix {:?}: {e:?}", self.iox_prefix),
@@ -95,6 +106,17 @@ impl RunIds {
             message: format!("root {root_s:?}: {e:?}"),
         })?;
         cfg.global.set_root_path(&p);
+        Ok(cfg)
+    }
+
+    /// [`RunIds::iox_config`] for a process that takes the place of a dead
+    /// one (a restarted agent): iceoryx2 removes the dead nodes' ports when
+    /// it creates this node and opens a service, so that their publisher
+    /// slots are free.
+    pub fn iox_config_replacing(&self) -> Result<Config, IpcError> {
+        let mut cfg = self.iox_config()?;
+        cfg.global.node.cleanup_dead_nodes_on_creation = true;
+        cfg.global.service.cleanup_dead_nodes_on_open = true;
         Ok(cfg)
     }
 

@@ -13,18 +13,22 @@
 //! | `safeswarm/R/faults` | pub-sub [`LinkFaultMsg`] | plant → every agent (live link faults) |
 //! | `safeswarm/R/peers` | pub-sub [`PeerMsg`] | plant → every agent (estimate publishers) |
 //!
-//! (A realtime run also has the tick bell, a shared word outside iceoryx2:
+//! (Every run also has the tick bell, a shared page outside iceoryx2:
 //! [`crate::bell`].) Every service admits exactly one publisher: its
 //! owner. Another process can open one only while the owner's port is gone
 //! (a killed agent, before its restart), and its samples are then dropped by
 //! the receiver, which checks each sample's sender ([`crate::trust`]). A
-//! restarted agent gets the slot back because iceoryx2 removes a dead
-//! node's ports when a node is created or a service opened (and the plant
-//! removes them before asking for the restart).
+//! restarted agent gets the slot back because iceoryx2 removes the dead
+//! node's ports when the restarted agent creates its node and opens its
+//! services ([`crate::RunIds::iox_config_replacing`]; for the other
+//! processes that search is off, [`crate::RunIds::iox_config`]).
 //!
 //! Indices `<i>` are 0-based follower indices. Every service is sized for
-//! the run's number of followers ([`ServiceNames::new`]) plus a few spare
-//! subscriber ports (iceoryx2's defaults are 8 subscribers, 2 publishers, 20 nodes):
+//! the processes that may read it (the run's number of followers; an
+//! estimate the graph's largest degree, the leader the followers with a
+//! leader edge, each plus a bridge: [`ServiceNames::for_scenario`]) plus a
+//! few spare subscriber ports (iceoryx2's defaults are 8 subscribers, 2
+//! publishers, 20 nodes):
 //! a publisher walks every subscriber slot of its service on each send, so
 //! slots for 64 followers in a 16-follower run cost ~0.25 µs per estimate
 //! sent (measured with `orchestrator bench`), and a subscriber walks its
@@ -104,6 +108,11 @@ impl RunNames {
 pub struct ServiceNames {
     names: RunNames,
     followers: usize,
+    /// Subscribers an estimate service is sized for (its publisher walks
+    /// every slot on each send).
+    estimate_readers: usize,
+    /// Subscribers the leader service is sized for.
+    leader_readers: usize,
 }
 
 impl std::ops::Deref for ServiceNames {
@@ -116,11 +125,34 @@ impl std::ops::Deref for ServiceNames {
 impl ServiceNames {
     /// Every process of a run must pass the same `followers` (a service is
     /// opened with the sizing it was created with); clamped to
-    /// 1..=[`MAX_FOLLOWERS`].
+    /// 1..=[`MAX_FOLLOWERS`]. Sized as if every follower read every
+    /// estimate and the leader ([`ServiceNames::for_scenario`] sizes by the graph).
     pub fn new(run_id: &str, followers: usize) -> Self {
+        let followers = followers.clamp(1, MAX_FOLLOWERS);
         Self {
             names: RunNames::new(run_id),
-            followers: followers.clamp(1, MAX_FOLLOWERS),
+            followers,
+            estimate_readers: followers,
+            leader_readers: followers,
+        }
+    }
+
+    /// The services of a run of `scenario`: an estimate is read only by
+    /// the follower's graph neighbours and at most one bridge (a run over
+    /// several hosts), so its service is sized for the graph's largest
+    /// degree plus one (at 64 followers on a grid 5 instead of 64 slots);
+    /// the leader only by the followers with a leader edge and a bridge.
+    /// Every process that may create a run's services uses this.
+    pub fn for_scenario(run_id: &str, scenario: &scenario::Scenario) -> Self {
+        let n = scenario.n_followers();
+        let degree = (0..n)
+            .map(|i| scenario.graph.neighbours(i).len())
+            .max()
+            .unwrap_or(0);
+        Self {
+            estimate_readers: (degree + 1).min(MAX_FOLLOWERS),
+            leader_readers: (scenario.graph.leader_edges.len() + 1).min(MAX_FOLLOWERS),
+            ..Self::new(run_id, n)
         }
     }
     /// The number of followers the services are sized for.
@@ -213,7 +245,11 @@ pub fn world(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<World
 }
 /// `<run>/leader`.
 pub fn leader(node: &Node<ipc::Service>, n: &ServiceNames) -> Result<PubSub<LeaderMsg>, IpcError> {
-    pub_sub(node, &n.leader(), Sizing::fan_out(n.followers).observed())
+    pub_sub(
+        node,
+        &n.leader(),
+        Sizing::fan_out(n.leader_readers).observed(),
+    )
 }
 /// `<run>/estimate/<i>`.
 pub fn estimate(
@@ -224,7 +260,7 @@ pub fn estimate(
     pub_sub(
         node,
         &n.estimate(i),
-        Sizing::fan_out(n.followers).observed(),
+        Sizing::fan_out(n.estimate_readers).observed(),
     )
 }
 /// `<run>/command/<i>`.
@@ -376,6 +412,39 @@ mod tests {
         assert_eq!(n.command(0), "safeswarm/ss12x3/command/0");
         assert_ne!(n.estimate(1), n.estimate(11));
         assert!(ServiceName::new(&n.estimate(63)).is_ok());
+    }
+
+    /// A 64-follower grid: an estimate has room for its 4 neighbours and a
+    /// bridge (and the spare and observer slots), not for the swarm.
+    #[test]
+    fn estimates_are_sized_by_the_graph() {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/swarm64.toml");
+        let sc = scenario::load(&path).expect("swarm64.toml");
+        let n = ServiceNames::for_scenario("ss1x2", &sc);
+        assert_eq!(n.followers(), 64);
+        assert_eq!(n.estimate_readers, 5);
+        assert_eq!(n.leader_readers, sc.graph.leader_edges.len() + 1);
+        let all = ServiceNames::new("ss1x2", 64);
+        assert_eq!(all.estimate_readers, 64);
+
+        let dir = tempfile::tempdir().expect("temp dir");
+        let ids = crate::RunIds::new(dir.path(), std::process::id());
+        std::fs::create_dir_all(&ids.iox_root).expect("root");
+        let node = iceoryx2::node::NodeBuilder::new()
+            .config(&ids.iox_config().expect("config"))
+            .create::<ipc::Service>()
+            .expect("node");
+        let n = ServiceNames::for_scenario(&ids.run_id, &sc);
+        let svc = estimate(&node, &n, 9).expect("estimate");
+        assert_eq!(
+            svc.static_config().max_subscribers(),
+            5 + SPARE_PORTS + OBSERVER_PORTS
+        );
+        drop(svc);
+        drop(node);
+        ids.remove_files();
     }
 
     /// One publisher per service: a second one is refused while the first

@@ -67,15 +67,19 @@ fn hex(id: iceoryx2::identifiers::UniquePublisherId) -> String {
 /// Attach to the run as a rogue: try the plant's services and a live
 /// agent's command service, then take follower 2's services once they are
 /// free and publish until `stop`.
-fn rogue(ids: RunIds, n: usize, stop: Arc<AtomicBool>) -> Rogue {
+fn rogue(ids: RunIds, sc: scenario::Scenario, stop: Arc<AtomicBool>) -> Rogue {
     let mut out = Rogue::default();
-    let cfg = ids.iox_config().expect("iceoryx2 config");
+    // A rogue removes the dead agent's ports to take its place, as a
+    // restarted agent does.
+    let cfg = ids.iox_config_replacing().expect("iceoryx2 config");
     let node = NodeBuilder::new()
         .config(&cfg)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .expect("rogue node");
-    let names = ServiceNames::new(&ids.run_id, n);
+    // Sized as the run's own processes open them (else an open would ask
+    // for more subscriber slots than the services have).
+    let names = ServiceNames::for_scenario(&ids.run_id, &sc);
     // Read the world (allowed: an observer) until the run ticks: every
     // agent is connected then, and the rogue stamps its commands with the
     // plant's current tick.
@@ -215,7 +219,8 @@ fn a_rogue_publisher_changes_nothing_and_is_reported() {
     let stop = Arc::new(AtomicBool::new(false));
     let rogue_thread = {
         let (ids, stop) = (ids.expect("run ids"), stop.clone());
-        std::thread::spawn(move || rogue(ids, 4, stop))
+        let parsed = scenario::load(&sc).expect("the rogue's scenario");
+        std::thread::spawn(move || rogue(ids, parsed, stop))
     };
     let st = o.wait(RUN_TIMEOUT);
     stop.store(true, Ordering::Relaxed);

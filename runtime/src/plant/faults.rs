@@ -5,7 +5,6 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use iceoryx2::node::NodeState as IoxNodeState;
 use iceoryx2::prelude::*;
 use ipc_types::{
     link_kind, DeadAgent, LinkFaultMsg, PlantCommand, PlantRequest, RemoteSignal, RunNote,
@@ -219,22 +218,6 @@ impl Rt<'_> {
         }
     }
 
-    /// Remove the iceoryx2 resources of dead nodes (a killed agent's ports)
-    /// so that a restarted agent can connect again.
-    fn cleanup_dead_nodes(&self) -> (usize, usize) {
-        let (mut ok, mut failed) = (0, 0);
-        let _ = Node::<ipc::Service>::list(self.iox, |st| {
-            if let IoxNodeState::Dead(d) = st {
-                match d.try_remove_stale_resources() {
-                    Ok(()) => ok += 1,
-                    Err(_) => failed += 1,
-                }
-            }
-            CallbackProgression::Continue
-        });
-        (ok, failed)
-    }
-
     /// Ask for agent `i` to be started again at tick `k`.
     fn begin_restart(&mut self, i: usize, k: u64) {
         let a = &self.agents[i];
@@ -253,12 +236,10 @@ impl Rt<'_> {
             return;
         }
         let old = a.pid;
-        // The old process must be gone for its node to count as dead.
+        // The old process must be gone for its node to count as dead: the
+        // restarted agent removes it (`ipc_types::RunIds::iox_config_replacing`).
         wait_for(Duration::from_secs(2), || !child::pid_alive(old));
-        let (ok, failed) = self.cleanup_dead_nodes();
-        tracing::info!(
-            "restart of agent {i} at tick {k}: removed {ok} dead node(s) ({failed} failed)"
-        );
+        tracing::info!("restart of agent {i} at tick {k}");
         self.agents[i].restarting = Some((Instant::now(), old));
         self.agents[i].joined = None;
         self.events.send(&Event::Respawn { agent: i, tick: k });

@@ -48,9 +48,9 @@
 //! lockstep run is reproducible and equal to the in-process reference:
 //! - `kill`: SIGKILL of the agent's pid (as the orchestrator spawned it); the plant waits (bounded) until the
 //!   process is gone, then treats it as dead from tick k. At the end of a
-//!   kill with a duration (restart) it removes the dead node's iceoryx2
-//!   resources (`Node::list` → `NodeState::Dead` → `remove_stale_resources`),
-//!   asks the orchestrator for a fresh process ([`ipc_types::PlantEvent::Respawn`])
+//!   kill with a duration (restart) it asks the orchestrator for a fresh
+//!   process ([`ipc_types::PlantEvent::Respawn`]; it removes the dead
+//!   node's iceoryx2 ports as it starts, `ipc_types::RunIds::iox_config_replacing`)
 //!   and (lockstep) waits for its readiness before publishing world k;
 //! - `stall`: SIGSTOP (lockstep waits until the process is stopped), no
 //!   waiting for it during the stall; at the end, SIGCONT right after world
@@ -209,7 +209,6 @@ fn percentiles_us(h: &Histogram<u64>) -> Percentiles {
 /// Everything the tick loops share.
 struct Rt<'a> {
     cfg: &'a LaunchConfig,
-    iox: &'a iceoryx2::config::Config,
     ports: &'a Ports,
     agents: Vec<AgentState>,
     stats: Stats,
@@ -240,7 +239,7 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| port_err("node", e))?;
-    let names = ServiceNames::new(&cfg.run.run_id, n);
+    let names = ServiceNames::for_scenario(&cfg.run.run_id, sc);
     let ports = open_ports(&node, &names, n, mode, &cfg.run.iox_root)?;
     events.send(&Event::Ports(ports.ids()));
 
@@ -250,7 +249,6 @@ fn run(cfg: &LaunchConfig, events: &mut EventWriter) -> Result<()> {
 
     let mut rt = Rt {
         cfg,
-        iox: &iox,
         ports: &ports,
         agents: new_agents(&setup.joined, cfg),
         stats: Stats::new(n)?,
@@ -366,6 +364,10 @@ fn wait_for_agents(ports: &Ports, sc: &scenario::Scenario, live: &mut Liveness) 
             // no command exists before tick 0).
             let _ = c.has_samples();
         }
+        // The publishers to the subscribers there are so far, while the
+        // rest of the swarm starts (a connection is a shared-memory
+        // segment: 64 agents × 5 publishers took ~0.15 s at the end).
+        ports.connect_all();
         let agents_ready = ready.iter().all(Option::is_some);
         let wired = ports.world_svc.dynamic_config().number_of_subscribers() >= n
             && ports.leader_svc.dynamic_config().number_of_subscribers() >= leader_subs
