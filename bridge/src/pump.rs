@@ -148,39 +148,40 @@ fn announce_here(table: &PeerTable) -> Rewrite<PeerMsg> {
     })
 }
 
-/// Realtime: the host's bells ([`ipc_types::bell`]). The bridge sleeps on
-/// the bridge chime between passes, which this host's processes ring after
-/// they publish and its Zenoh subscribers when a sample arrives.
+/// The host's bells ([`ipc_types::bell`]). A realtime bridge sleeps on the
+/// bridge chime between passes, which this host's processes ring after
+/// they publish and its Zenoh subscribers when a sample arrives; a
+/// lockstep one polls.
 #[derive(Clone)]
 pub(crate) struct Bells {
     bell: Arc<Bell>,
     /// Ring the tick chime after each world and control message published
     /// here (a joining host, whose worlds come from the bridge).
     rings_ticks: bool,
+    /// Sleep on the bridge chime between passes (realtime).
+    sleeps: bool,
 }
 
 impl Bells {
-    /// Realtime: the bells of the host whose iceoryx2 root is `root`. A
-    /// joining host's bridge creates them (its worlds come from it, so it
-    /// rings the tick chime); the plant's host's opens the plant's.
-    /// Lockstep: none (the bridge polls).
+    /// The bells of the host whose iceoryx2 root is `root`. A joining
+    /// host's bridge creates them (its worlds come from it, so it rings
+    /// the tick chime, on which its agents wait); the plant's host's opens
+    /// the plant's.
     pub(crate) fn of_host(
         mode: scenario::Mode,
         root: &std::path::Path,
         joining: bool,
-    ) -> Result<Option<Bells>, BridgeError> {
-        if mode != scenario::Mode::Realtime {
-            return Ok(None);
-        }
+    ) -> Result<Bells, BridgeError> {
         let bell = if joining {
             Bell::create(root)?
         } else {
             Bell::open(root)?
         };
-        Ok(Some(Bells {
+        Ok(Bells {
             bell: Arc::new(bell),
             rings_ticks: joining,
-        }))
+            sleeps: mode == scenario::Mode::Realtime,
+        })
     }
 }
 
@@ -200,8 +201,8 @@ pub(crate) struct Pump {
     flight: Flight,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     peers: PeerTable,
-    /// Realtime: this host's bells ([`Bells`]).
-    bells: Option<Bells>,
+    /// This host's bells ([`Bells`]).
+    bells: Bells,
     /// The bridge chime as the last pass began ([`Pump::pace`]).
     seen: u32,
     /// A world has gone through: the run's tick loop has begun.
@@ -222,11 +223,11 @@ impl Pump {
         keys: &Keys,
         plan: &Plan,
         flight: Flight,
-        bells: Option<Bells>,
+        bells: Bells,
     ) -> Result<Self, BridgeError> {
         let (tx, rx) = crossbeam_channel::unbounded();
         let mut subscribers = Vec::new();
-        let knock = bells.as_ref().map(|b| Arc::clone(&b.bell));
+        let knock = Arc::clone(&bells.bell);
         for (idx, s) in plan.inbound.iter().enumerate() {
             subscribers.push(subscribe_stamped(
                 session,
@@ -344,9 +345,9 @@ impl Pump {
             self.scheduled = true;
             policy_for_every_thread(cfg);
         }
-        if let Some(b) = &self.bells {
+        if self.bells.sleeps {
             if moved == 0 {
-                b.bell.bridge().wait(self.seen, REALTIME_NAP);
+                self.bells.bell.bridge().wait(self.seen, REALTIME_NAP);
             }
             return;
         }
@@ -367,9 +368,7 @@ impl Pump {
     pub(crate) fn step(&mut self) -> Result<usize, BridgeError> {
         // Read before the pass: a ring during it moves the word, and the
         // sleep in `pace` then returns at once.
-        if let Some(b) = &self.bells {
-            self.seen = b.bell.bridge().current();
-        }
+        self.seen = self.bells.bell.bridge().current();
         let mut n = 0;
         for (s, g) in &mut self.gates {
             let k = g.take()?;
@@ -387,10 +386,8 @@ impl Pump {
             if let Some((s, p)) = self.inbound.get_mut(idx) {
                 p.publish(&bytes, at_ns, self.flight.of(idx))?;
                 self.ticking |= *s == Service::World;
-                if matches!(s, Service::World | Service::Control) {
-                    if let Some(b) = self.bells.as_ref().filter(|b| b.rings_ticks) {
-                        b.bell.tick().ring();
-                    }
+                if self.bells.rings_ticks && matches!(s, Service::World | Service::Control) {
+                    self.bells.bell.tick().ring();
                 }
                 n += 1;
             }
@@ -448,16 +445,14 @@ fn subscribe_stamped(
     key: String,
     idx: usize,
     tx: Sender<(usize, Vec<u8>, u64)>,
-    knock: Option<Arc<Bell>>,
+    knock: Arc<Bell>,
 ) -> Result<zenoh::pubsub::Subscriber<()>, BridgeError> {
     session
         .declare_subscriber(key)
         .callback(move |sample| {
             let at = runtime::wait::monotonic_ns();
             let _ = tx.send((idx, sample.payload().to_bytes().into_owned(), at));
-            if let Some(b) = &knock {
-                b.bridge().ring();
-            }
+            knock.bridge().ring();
         })
         .wait()
         .map_err(BridgeError::zenoh)

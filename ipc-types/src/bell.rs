@@ -1,10 +1,12 @@
-//! The bells of a realtime run: one shared page in the run's root holding
-//! two chimes, each a 32-bit futex word and a count of its sleepers.
+//! The bells of a run: one shared page in the run's root holding two
+//! chimes, each a 32-bit futex word and a count of its sleepers.
 //!
 //! - **The tick chime.** The plant (on another host: that host's bridge)
 //!   rings it after it publishes a world or the stop, and every waiting
-//!   agent sleeps on it (`FUTEX_WAIT`). One system call wakes the whole
-//!   swarm; an agent that waits burns no CPU.
+//!   agent sleeps on it (`FUTEX_WAIT`): a realtime agent whose world is
+//!   late, a lockstep one whose polling ran out (a stalled peer), and in
+//!   both modes an announced agent until the first world. One system call
+//!   wakes the whole swarm; an agent that waits burns no CPU.
 //! - **The bridge chime** (a run over several hosts). Every process of the
 //!   host rings it after it publishes what a bridge may carry (the plant
 //!   its world, an agent its estimate and command), and so do the bridge's

@@ -43,13 +43,14 @@ impl WaitPolicy {
         nap: Duration::from_millis(1),
     };
     /// An agent that has announced its ports, waiting for the first world
-    /// under the tick loop's (realtime) policy: naps only, and longer ones,
-    /// so that a swarm of them leaves the cores to the orchestrator that
-    /// is still starting agents (the first world is seen at most one nap
-    /// late, once).
+    /// under the tick loop's (realtime) policy: sleeps on the tick bell
+    /// only (the plant rings it after each world), so that a swarm of
+    /// them leaves the cores to the agents still setting up and to the
+    /// orchestrator that is starting them. A sleep ends at least this
+    /// often for the liveness and stop checks.
     pub const ANNOUNCED: WaitPolicy = WaitPolicy {
         spin_for: Duration::ZERO,
-        nap: Duration::from_millis(4),
+        nap: Duration::from_millis(10),
     };
 }
 

@@ -141,7 +141,11 @@ fn run<L: Law + Clone>(
         bail!("agent index {i} with {n} followers (at most {MAX_FOLLOWERS})");
     }
     let me = agent_node_name(i);
-    let iox = cfg.run.iox_config()?;
+    let iox = if cfg.restart {
+        cfg.run.iox_config_replacing()?
+    } else {
+        cfg.run.iox_config()?
+    };
     let node = NodeBuilder::new()
         .name(&NodeName::new(&me).map_err(|e| port_err("node name", e))?)
         .config(&iox)
@@ -190,6 +194,9 @@ fn connect(
     let setup_timeout = Duration::from_secs(60);
     let started = Instant::now();
     loop {
+        // Read before the polls: a world published after them moves it,
+        // and the sleep below returns at once.
+        let seen = ports.bell.tick().current();
         // A restarted agent joins a running realtime swarm: worlds before
         // its admission are skipped.
         if announced {
@@ -220,7 +227,10 @@ fn connect(
             // still under the normal policy then waits for the cores behind
             // the plant and the agents that already run under SCHED_RR, and
             // the first world of a 64-agent run reached the last agents
-            // 0.18-0.5 s late (now 2-5 ms). From here the agent only naps.
+            // 0.18-0.5 s late (now 2-5 ms). From here the agent sleeps on
+            // the tick bell, which the plant rings after each world: the
+            // announced swarm leaves the cores to the agents still setting
+            // up and to the orchestrator starting them.
             child::enter_tick_loop(cfg);
             backoff = Backoff::new(WaitPolicy::ANNOUNCED);
         }
@@ -230,6 +240,11 @@ fn connect(
                 setup_timeout.as_secs()
             );
         }
-        backoff.idle_sleep();
+        if announced {
+            let bell = &ports.bell;
+            backoff.idle(|nap| bell.tick().wait(seen, nap));
+        } else {
+            backoff.idle_sleep();
+        }
     }
 }

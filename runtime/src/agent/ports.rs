@@ -18,7 +18,7 @@ use ipc_types::{
     CommandMsg, ControlMsg, EstimateMsg, Intrusion, Intrusions, LaunchConfig, LeaderMsg,
     LinkFaultMsg, LinkStaleness, PeerMsg, PlantPorts, PortId, ServiceNames, WorldMsg,
 };
-use scenario::{FaultKind, Mode};
+use scenario::FaultKind;
 use swarm::inbox::Inbox;
 
 use super::port_err;
@@ -59,8 +59,9 @@ pub(super) struct Ports {
     /// The plant has announced this agent's own estimate publisher: it
     /// is part of the swarm (its neighbours accept its estimates).
     pub(super) admitted: bool,
-    /// Realtime: the plant's tick bell ([`ipc_types::bell`]).
-    pub(super) bell: Option<ipc_types::bell::Bell>,
+    /// The tick bell of this host ([`ipc_types::bell`]): the plant's, or
+    /// on a joining host its bridge's.
+    pub(super) bell: ipc_types::bell::Bell,
     pub(super) report: AgentConnections,
     pub(super) gate: Gate,
 }
@@ -79,7 +80,7 @@ pub(super) struct Gate {
 
 pub(super) fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize) -> Result<Ports> {
     let sc = &cfg.scenario;
-    let names = ServiceNames::new(&cfg.run.run_id, sc.n_followers());
+    let names = ServiceNames::for_scenario(&cfg.run.run_id, sc);
     let me = agent_node_name(i);
     let port = PortName::new(&me).map_err(|e| port_err("port name", e))?;
     let mut subscribed = Vec::new();
@@ -163,11 +164,7 @@ pub(super) fn open_ports(node: &Node<ipc::Service>, cfg: &LaunchConfig, i: usize
         .create()
         .map_err(|e| port_err(&names.command(i), e))?;
     published.push(names.command(i));
-    let bell = if cfg.mode == Mode::Realtime {
-        Some(ipc_types::bell::Bell::open(&cfg.run.iox_root)?)
-    } else {
-        None
-    };
+    let bell = ipc_types::bell::Bell::open(&cfg.run.iox_root)?;
     let report = AgentConnections {
         agent: i,
         pid: std::process::id(),

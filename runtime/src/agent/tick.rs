@@ -150,9 +150,10 @@ impl<L: Law + Clone> TickLoop<L> {
             .command
             .send_copy(command)
             .map_err(|e| port_err("command send", e))?;
-        if let Some(b) = &self.ports.bell {
-            // A bridge on this host carries them on (two atomics when none waits).
-            b.bridge().ring();
+        if self.mode == Mode::Realtime {
+            // A realtime bridge on this host sleeps until something is
+            // there to carry (two atomics when none waits).
+            self.ports.bell.bridge().ring();
         }
         if self.step_ns.len() < self.step_ns.capacity() {
             self.step_ns.push(elapsed);
@@ -336,7 +337,7 @@ impl<L: Law + Clone> TickLoop<L> {
         loop {
             // Read before the poll: a ring after it moves the word, and the
             // sleep below then returns at once.
-            let rung = self.ports.bell.as_ref().map(|b| b.tick().current());
+            let seen = self.ports.bell.tick().current();
             if newest_world(&self.ports, held, next)? {
                 return Ok(None);
             }
@@ -350,10 +351,8 @@ impl<L: Law + Clone> TickLoop<L> {
                 }
                 return Ok(Some(exit_of(c)));
             }
-            match (&self.ports.bell, rung) {
-                (Some(bell), Some(seen)) => backoff.idle(|nap| bell.tick().wait(seen, nap)),
-                _ => backoff.idle_sleep(),
-            }
+            let bell = &self.ports.bell;
+            backoff.idle(|nap| bell.tick().wait(seen, nap));
         }
     }
 

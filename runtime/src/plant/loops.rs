@@ -175,6 +175,8 @@ pub(super) fn lockstep(
             return Ok((k, None, applied.rejected()));
         }
         let t_pub = publish(rt.ports, &world, &mut msg)?;
+        // Agents that wait past their polling (a stalled peer, set-up) sleep on it.
+        rt.ports.ring();
         rt.after_publish();
         tracks.push_back(new_track(k, t_pub, &rt.agents));
         let mut backoff = Backoff::new(WaitPolicy::LOCKSTEP);

@@ -37,8 +37,10 @@ pub(super) struct Ports {
     pub(super) commands: Vec<Subscriber<ipc::Service, CommandMsg, ()>>,
     /// `<run>/command/<i>` (named in intrusion reports).
     command_names: Vec<String>,
-    /// Realtime: rung after each world and the stop ([`Ports::ring`]).
-    bell: Option<ipc_types::bell::Bell>,
+    /// Rung after each world and the stop ([`Ports::ring`]).
+    bell: ipc_types::bell::Bell,
+    /// Realtime: a bridge on this host sleeps on its chime.
+    bridge_sleeps: bool,
 }
 
 pub(super) fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
@@ -70,11 +72,7 @@ pub(super) fn open_ports(
         );
         command_svcs.push(svc);
     }
-    let bell = if mode == Mode::Realtime {
-        Some(ipc_types::bell::Bell::create(root)?)
-    } else {
-        None
-    };
+    let bell = ipc_types::bell::Bell::create(root)?;
     Ok(Ports {
         world: services::WorldPublisher::new(
             world_svc
@@ -111,16 +109,18 @@ pub(super) fn open_ports(
         command_svcs,
         commands,
         bell,
+        bridge_sleeps: mode == Mode::Realtime,
     })
 }
 
 impl Ports {
-    /// Realtime, after a world or the stop was published: the agents'
-    /// tick chime and this host's bridge's ([`ipc_types::bell`]).
+    /// After a world or the stop was published: the agents' tick chime
+    /// and, realtime, this host's bridge's ([`ipc_types::bell`]; two
+    /// atomic operations each while nobody sleeps on them).
     pub(super) fn ring(&self) {
-        if let Some(b) = &self.bell {
-            b.tick().ring();
-            b.bridge().ring();
+        self.bell.tick().ring();
+        if self.bridge_sleeps {
+            self.bell.bridge().ring();
         }
     }
 
