@@ -68,8 +68,22 @@ pub const OBSERVER_SETTLE: f64 = 0.01;
 pub const DO_SETTLE: f64 = 0.05;
 /// Largest solve time the histogram tracks (ns, = 1000 s); longer ones are clamped.
 const SOLVE_NS_MAX: u64 = 1_000_000_000_000;
-/// Target number of samples in [`PlotSeries`].
+/// Most samples a [`PlotSeries`] takes (a swarm of up to
+/// [`SERIES_VALUES`] / 3000 = 8 followers gets them all).
 pub const SERIES_SAMPLES: u64 = 3000;
+/// Fewest samples a [`PlotSeries`] takes, however large the swarm.
+pub const SERIES_SAMPLES_MIN: u64 = 500;
+/// Samples × followers a [`PlotSeries`] may hold. A process run sends the
+/// series from the plant to the orchestrator as one JSON report, ~13
+/// numbers per follower and sample: 64 followers at 3000 samples made it
+/// ~80 MB, whose writing and parsing took longer than a 5 s run's set-up.
+pub const SERIES_VALUES: u64 = 8 * SERIES_SAMPLES;
+
+/// Samples per series for a swarm of `followers`: [`SERIES_VALUES`] shared
+/// among them, within [`SERIES_SAMPLES_MIN`]..=[`SERIES_SAMPLES`].
+pub fn series_samples(followers: usize) -> u64 {
+    (SERIES_VALUES / followers.max(1) as u64).clamp(SERIES_SAMPLES_MIN, SERIES_SAMPLES)
+}
 
 /// Why recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -265,8 +279,9 @@ impl<W: Write> Recorder<W> {
         csv.write_out()?;
         let n = scenario.followers.len();
         let n_obs = scenario.obstacles.len();
-        let stride = (scenario.ticks() / SERIES_SAMPLES).max(1);
-        let cap = (scenario.ticks() / stride + 2).min(2 * SERIES_SAMPLES + 2) as usize;
+        let samples = series_samples(n);
+        let stride = (scenario.ticks() / samples).max(1);
+        let cap = (scenario.ticks() / stride + 2).min(2 * samples + 2) as usize;
         let per_agent = |x: &dyn Fn() -> _| (0..n).map(|_| x()).collect::<Vec<_>>();
         let series = PlotSeries {
             stride,
@@ -607,6 +622,7 @@ impl<W: Write> Recorder<W> {
         match r.qp.status {
             QpStatus::Disabled => self.qp.disabled += 1,
             QpStatus::Skipped => self.qp.skipped += 1,
+            QpStatus::Projected => self.qp.projected += 1,
             QpStatus::Solved => self.qp.solved += 1,
             QpStatus::Relaxed => self.qp.relaxed += 1,
             QpStatus::Failed => self.qp.failed += 1,

@@ -417,6 +417,16 @@ fn shape_and_order_errors() {
 }
 
 #[test]
+fn a_large_swarm_shares_the_series_budget() {
+    assert_eq!(series_samples(1), SERIES_SAMPLES);
+    assert_eq!(series_samples(8), SERIES_SAMPLES);
+    assert_eq!(series_samples(16), 1500);
+    assert_eq!(series_samples(32), 750);
+    assert_eq!(series_samples(64), SERIES_SAMPLES_MIN);
+    assert_eq!(series_samples(0), SERIES_SAMPLES, "no division by zero");
+}
+
+#[test]
 fn series_stride_and_shapes() {
     // 30 000 ticks -> stride 10 -> samples at ticks 0, 10, ..., 29 990.
     let sc = tiny(
