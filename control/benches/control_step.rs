@@ -1,10 +1,12 @@
 //! One `Controller::step` on the paper setup (Section 5), (a) far from every
 //! obstacle (the QP is skipped), (b) close to obstacle 1 and heading into it
-//! (the QP must solve), and (c) the bare safety-filter QP of case (b).
+//! (the QP must solve; the box binds too, so clarabel solves it), (c) the
+//! bare safety-filter QP of case (b), and (d) a QP with one binding row
+//! (answered in closed form).
 
-use control::ecbf::{robust_rows, Poles};
+use control::ecbf::{robust_rows, Poles, Row};
 use control::fixtures::paper_scenario;
-use control::qp::SafetyFilter;
+use control::qp::{clamp_box, SafetyFilter};
 use control::{
     AgentInput, Controller, FollowerState, LeaderState, NeighbourEstimate, ObstacleState, QpStatus,
     V3,
@@ -163,11 +165,8 @@ fn active_barrier(
     let mut warm = Controller::new(&sc_near, 0);
     warm.step(&near(0));
     let out = warm.clone().step(&near(1));
-    assert_eq!(
-        out.qp.status,
-        QpStatus::Solved,
-        "case (b) must solve the QP: {out:?}"
-    );
+    assert!(solved(out.qp.status), "case (b) must solve the QP: {out:?}");
+    println!("case (b): the QP is {:?}", out.qp.status);
     // Steady state, as in an agent: one controller stepped tick after tick
     // (its observers move on, the geometry stays), so the QP's clarabel
     // solver is kept and only takes new data (`qp::Solvers`).
@@ -181,11 +180,11 @@ fn active_barrier(
     c.bench_function("control_step/active_barrier", |b| {
         b.iter(|| black_box(steady_step(black_box(&mut steady))))
     });
-    let solved = (0..1000)
-        .filter(|_| steady_step(&mut steady).qp.status == QpStatus::Solved)
+    let kept_solving = (0..1000)
+        .filter(|_| solved(steady_step(&mut steady).qp.status))
         .count();
     assert_eq!(
-        solved,
+        kept_solving,
         1000,
         "case (b) left the barrier after {} ticks",
         tick.get()
@@ -215,13 +214,17 @@ fn active_barrier(
             black_box(ctrl.step(black_box(&near(1))));
         },
     );
-    assert_eq!(
-        steady_step(&mut steady).qp.status,
-        QpStatus::Solved,
+    assert!(
+        solved(steady_step(&mut steady).qp.status),
         "case (b) left the barrier after {} ticks",
         tick.get()
     );
     (p_near, v_near, out.u_nominal)
+}
+
+/// The QP found its optimum (in closed form or with clarabel).
+fn solved(s: QpStatus) -> bool {
+    matches!(s, QpStatus::Projected | QpStatus::Solved)
 }
 
 /// (c) the bare QP of case (b): 12 rows (6 obstacles), u_n from (b).
@@ -253,9 +256,32 @@ fn bare_qp(
         })
         .collect();
     let mut filter = SafetyFilter::new(V3::from(sc.safety.u_max), sc.safety.slack_weight);
-    assert_eq!(filter.filter(&u_n, &rows).report.status, QpStatus::Solved);
+    let status = filter.filter(&u_n, &rows).report.status;
+    assert!(solved(status), "{status:?}");
+    println!("case (c): the QP is {status:?}");
     c.bench_function("qp/solve_12_rows", |b| {
         b.iter(|| black_box(filter.filter(black_box(&u_n), black_box(&rows))))
+    });
+    // (d) one binding row (a UAV near one obstacle), which the closed form
+    // answers: the normal of case (c)'s most violated row, its bound set
+    // 0.1 beyond a nominal input well inside the box (in case (c) the box
+    // binds too, which takes clarabel).
+    let Some(worst) = rows
+        .iter()
+        .copied()
+        .min_by(|a, b| a.margin(&u_n).total_cmp(&b.margin(&u_n)))
+    else {
+        return;
+    };
+    let u_in = 0.5 * clamp_box(&u_n, &filter.u_max());
+    let one = [Row {
+        g: worst.g,
+        c: worst.g.dot(&u_in) + 0.1 * worst.g.norm(),
+    }];
+    let status = filter.filter(&u_in, &one).report.status;
+    assert_eq!(status, QpStatus::Projected, "case (d)");
+    c.bench_function("qp/one_binding_row", |b| {
+        b.iter(|| black_box(filter.filter(black_box(&u_in), black_box(&one))))
     });
 }
 

@@ -8,15 +8,24 @@
 //!    is the exact optimum (it is the projection of u_n onto U, and it is
 //!    feasible for the smaller set): status [`QpStatus::Skipped`], no solve.
 //! 2. Rows implied by the box (satisfied by every u ∈ U) are dropped (exact:
-//!    the feasible set is unchanged). Hard QP with clarabel: P = 2I, q = −2u_n; each row as `−g·u + s = −c`,
+//!    the feasible set is unchanged), and of parallel rows the strongest kept.
+//! 3. One row binds, in closed form: for a row g·u ≥ c violated at u_n, the
+//!    projection p = u_n + (c − g·u_n)/|g|² g onto its half-space. If p lies
+//!    in U and satisfies every row (to [`PROJECTION_TOL`] relative: p sits on
+//!    its own row up to rounding), it is the optimum: 2(p − u_n) = 2λg with
+//!    λ ≥ 0 and that row active is the KKT system with every other
+//!    multiplier zero, sufficient for this convex QP, whose optimum is
+//!    unique: status [`QpStatus::Projected`], no solve. (The common case: a
+//!    UAV near one obstacle; clarabel's solve costs ~25 µs, this ~0.1 µs.)
+//! 4. Hard QP with clarabel: P = 2I, q = −2u_n; each row as `−g·u + s = −c`,
 //!    the box as `±u_j + s = u_max_j`, s in the nonnegative cone. Accepted when
 //!    clarabel reports Solved/AlmostSolved, the result is finite and no row is
 //!    violated by more than 1e-6 relative ([`Row::scale`]): [`QpStatus::Solved`].
-//! 3. Otherwise (typically rows contradicting the box, or two barriers
+//! 5. Otherwise (typically rows contradicting the box, or two barriers
 //!    contradicting each other) the slack-relaxed QP over (u, σ):
 //!    `min |u − u_n|² + w σ²  s.t.  g_k·u + σ ≥ c_k,  σ ≥ 0,  u ∈ U` (box hard,
 //!    w = `safety.slack_weight`): [`QpStatus::Relaxed`].
-//! 4. If that fails too: clamp(u_n, U), [`QpStatus::Failed`].
+//! 6. If that fails too: clamp(u_n, U), [`QpStatus::Failed`].
 //!
 //! The output is always finite and inside U. Rows with non-finite data are
 //! ignored (they cannot be enforced); the caller sanitises its inputs.
@@ -32,6 +41,10 @@ use std::time::Instant;
 
 /// Relative tolerance for "row satisfied" after a solve and for "row active".
 pub const ROW_TOL: f64 = 1e-6;
+
+/// Relative tolerance for "row satisfied" by a one-row projection (step 3
+/// of the module documentation): rounding only, far below [`ROW_TOL`].
+pub const PROJECTION_TOL: f64 = 1e-12;
 
 /// Result of one filter evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -195,13 +208,16 @@ impl SafetyFilter {
         merge_parallel(&mut self.solve_rows);
 
         let t0 = Instant::now();
-        let hard = self.solve(&un, false);
-        let (u, status) = match hard {
-            Some(u) if self.max_violation(&u) <= ROW_TOL => (u, QpStatus::Solved),
-            _ => match self.solve(&un, true) {
-                Some(u) => (u, QpStatus::Relaxed),
-                None => (clamped, QpStatus::Failed),
-            },
+        let (u, status) = if let Some(p) = self.one_row_optimum(&un) {
+            (p, QpStatus::Projected)
+        } else {
+            match self.solve(&un, false) {
+                Some(u) if self.max_violation(&u) <= ROW_TOL => (u, QpStatus::Solved),
+                _ => match self.solve(&un, true) {
+                    Some(u) => (u, QpStatus::Relaxed),
+                    None => (clamped, QpStatus::Failed),
+                },
+            }
         };
         let solve_us = t0.elapsed().as_secs_f64() * 1e6;
         FilterResult {
@@ -213,6 +229,24 @@ impl SafetyFilter {
                 rows: n_rows,
             },
         }
+    }
+
+    /// Step 3 of the module documentation: the optimum when one row binds,
+    /// in closed form (`None`: no single row's projection is the optimum).
+    fn one_row_optimum(&self, u_n: &V3) -> Option<V3> {
+        self.solve_rows.iter().find_map(|r| {
+            let (m, g2) = (r.margin(u_n), r.g.norm_squared());
+            if m >= 0.0 || g2 <= 0.0 {
+                return None; // not violated at u_n, or no direction
+            }
+            let p = u_n - m / g2 * r.g;
+            let in_box = (0..3).all(|j| p[j].abs() <= self.u_max[j]);
+            let feasible = self
+                .rows
+                .iter()
+                .all(|s| s.margin(&p) >= -PROJECTION_TOL * s.scale(&p));
+            (in_box && feasible).then_some(p)
+        })
     }
 
     fn count_active(&self, u: &V3) -> u32 {
@@ -438,12 +472,53 @@ mod tests {
         let g = V3::new(1.0, 1.0, 0.0);
         let rows = [Row { g, c: 2.0 }];
         let r = f.filter(&un, &rows);
-        assert_eq!(r.report.status, QpStatus::Solved);
+        assert_eq!(r.report.status, QpStatus::Projected);
         // Projection onto the halfspace g·u ≥ 2: u = un + (2 − g·un)/|g|² g
         let expect = un + (2.0 - g.dot(&un)) / g.norm_squared() * g;
-        assert!((r.u - expect).norm() < 1e-6, "{:?} vs {expect:?}", r.u);
+        assert!((r.u - expect).norm() < 1e-12, "{:?} vs {expect:?}", r.u);
         assert_eq!(r.report.active_rows, 1);
-        assert!(r.report.solve_us > 0.0);
+        assert!(r.report.solve_us >= 0.0);
+    }
+
+    /// The closed form stands aside where one row's projection is not the
+    /// optimum: it leaves the box, or breaks another row.
+    #[test]
+    fn a_projection_outside_the_box_or_another_row_goes_to_clarabel() {
+        let mut f = filter();
+        // u_x + u_y ≥ 28 from u_n = 0: the projection (14, 14) is inside
+        // |u| ≤ 15; with u_x + 0.1 u_y ≥ 16 it is not.
+        let un = V3::zeros();
+        let inside = [Row {
+            g: V3::new(1.0, 1.0, 0.0),
+            c: 28.0,
+        }];
+        assert_eq!(f.filter(&un, &inside).report.status, QpStatus::Projected);
+        let outside = [Row {
+            g: V3::new(1.0, 0.1, 0.0),
+            c: 16.0,
+        }];
+        let r = f.filter(&un, &outside);
+        assert_eq!(r.report.status, QpStatus::Solved);
+        assert!(
+            (r.u.x - 15.0).abs() < 1e-6 && (r.u.y - 10.0).abs() < 1e-5,
+            "{:?}",
+            r.u
+        );
+        // Two rows that both bind: u_x ≥ 1 and u_y ≥ 1 from u_n = 0; each
+        // projection breaks the other row; the optimum is (1, 1, 0).
+        let two = [
+            Row {
+                g: V3::new(1.0, 0.0, 0.0),
+                c: 1.0,
+            },
+            Row {
+                g: V3::new(0.0, 1.0, 0.0),
+                c: 1.0,
+            },
+        ];
+        let r = f.filter(&un, &two);
+        assert_eq!(r.report.status, QpStatus::Solved);
+        assert!((r.u - V3::new(1.0, 1.0, 0.0)).norm() < 1e-6, "{:?}", r.u);
     }
 
     #[test]
@@ -549,7 +624,7 @@ mod tests {
     fn random_battery_satisfies_kkt() {
         let mut rng = Lcg::new(2024);
         let mut f = SafetyFilter::new(V3::repeat(5.0), 1e4);
-        let mut solved = 0;
+        let (mut solved, mut projected) = (0, 0);
         for case in 0..200 {
             let un = rng.v3(8.0);
             let nrows = 1 + (rng.unit() * 4.0) as usize;
@@ -564,7 +639,10 @@ mod tests {
                 .collect();
             let r = f.filter(&un, &rows);
             assert!(
-                matches!(r.report.status, QpStatus::Skipped | QpStatus::Solved),
+                matches!(
+                    r.report.status,
+                    QpStatus::Skipped | QpStatus::Projected | QpStatus::Solved
+                ),
                 "case {case}: {:?}",
                 r.report
             );
@@ -583,13 +661,15 @@ mod tests {
                     }
                 }
             }
-            if r.report.status == QpStatus::Solved {
-                solved += 1;
+            match r.report.status {
+                QpStatus::Solved => solved += 1,
+                QpStatus::Projected => projected += 1,
+                _ => {}
             }
         }
         assert!(
-            solved > 50,
-            "battery exercised the solver only {solved} times"
+            solved > 30 && projected > 30,
+            "battery exercised clarabel {solved} and the closed form {projected} times"
         );
     }
 
@@ -615,7 +695,8 @@ mod tests {
             let b = SafetyFilter::new(V3::repeat(5.0), 1e4).filter(&un, &rows);
             assert_eq!(a.report.status, b.report.status, "case {case}");
             assert_eq!(a.u, b.u, "case {case}: {:?}", a.report);
-            if a.report.status != QpStatus::Skipped && before == kept.solvers.kept() {
+            let clarabel = !matches!(a.report.status, QpStatus::Skipped | QpStatus::Projected);
+            if clarabel && before == kept.solvers.kept() {
                 reused += 1;
             }
         }

@@ -299,7 +299,10 @@ fn ecbf_keeps_h_positive_and_unfiltered_run_collides() {
         while sim.t() < 20.0 {
             let outs = sim.tick();
             min_h = min_h.min(sim.min_h());
-            if matches!(outs[0].qp.status, QpStatus::Solved | QpStatus::Relaxed) {
+            if matches!(
+                outs[0].qp.status,
+                QpStatus::Projected | QpStatus::Solved | QpStatus::Relaxed
+            ) {
                 solves += 1;
             }
             assert!(outs[0].u.iter().all(|x| x.is_finite()));
@@ -376,7 +379,12 @@ fn identical_runs_are_bit_identical() {
     // And the collision course actually exercised the QP in that window.
     let mut sim = Sim::new(collision_course(true));
     let solved = (0..8000)
-        .filter(|_| sim.tick()[0].qp.status == QpStatus::Solved)
+        .filter(|_| {
+            matches!(
+                sim.tick()[0].qp.status,
+                QpStatus::Projected | QpStatus::Solved
+            )
+        })
         .count();
     assert!(solved > 0);
 }

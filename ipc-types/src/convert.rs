@@ -77,6 +77,7 @@ impl From<QpStatus> for QpCode {
         match s {
             QpStatus::Disabled => QpCode::Disabled,
             QpStatus::Skipped => QpCode::Skipped,
+            QpStatus::Projected => QpCode::Projected,
             QpStatus::Solved => QpCode::Solved,
             QpStatus::Relaxed => QpCode::Relaxed,
             QpStatus::Failed => QpCode::Failed,
@@ -89,6 +90,7 @@ impl From<QpCode> for QpStatus {
         match c {
             QpCode::Disabled => QpStatus::Disabled,
             QpCode::Skipped => QpStatus::Skipped,
+            QpCode::Projected => QpStatus::Projected,
             QpCode::Solved => QpStatus::Solved,
             QpCode::Relaxed => QpStatus::Relaxed,
             QpCode::Failed => QpStatus::Failed,
@@ -226,6 +228,7 @@ mod tests {
         for s in [
             QpStatus::Disabled,
             QpStatus::Skipped,
+            QpStatus::Projected,
             QpStatus::Solved,
             QpStatus::Relaxed,
             QpStatus::Failed,

@@ -197,6 +197,7 @@ pub enum QpCode {
     Solved = 2,
     Relaxed = 3,
     Failed = 4,
+    Projected = 5,
 }
 
 impl TryFrom<u32> for QpCode {
@@ -208,6 +209,7 @@ impl TryFrom<u32> for QpCode {
             2 => QpCode::Solved,
             3 => QpCode::Relaxed,
             4 => QpCode::Failed,
+            5 => QpCode::Projected,
             other => return Err(other),
         })
     }
@@ -465,6 +467,7 @@ mod tests {
             QpCode::Solved,
             QpCode::Relaxed,
             QpCode::Failed,
+            QpCode::Projected,
         ] {
             assert_eq!(QpCode::try_from(c as u32), Ok(c));
         }

@@ -163,6 +163,12 @@ pub fn human(summary: &Value, dir: &Path) -> String {
         g(&["wall_s"]).unwrap_or(f64::NAN),
         summary["ending"].as_str().unwrap_or("?"),
     ));
+    if let Some(why) = summary["failure"].as_str() {
+        out.push_str(&format!(
+            "  FAILED:    {why} (logs: {})\n",
+            dir.join("logs").display()
+        ));
+    }
     if let Some(d) = summary.get("diverged").filter(|d| !d.is_null()) {
         out.push_str(&format!(
             "  DIVERGED:  followers {} (leader: {}) at tick {} (t = {} s): the run is a failure\n",
@@ -196,8 +202,9 @@ pub fn human(summary: &Value, dir: &Path) -> String {
         secs(g(&["disturbance_observer", "settle_time_s"])),
     ));
     out.push_str(&format!(
-        "  qp:        {} solves, {} infeasible, p50 {:.1} µs, p99 {:.1} µs\n",
+        "  qp:        {} solves ({} in closed form), {} infeasible, p50 {:.1} µs, p99 {:.1} µs\n",
         summary["qp"]["solves"],
+        summary["qp"]["projected"],
         summary["qp"]["infeasible"],
         g(&["qp", "solve_us_p50"]).unwrap_or(0.0),
         g(&["qp", "solve_us_p99"]).unwrap_or(0.0),
@@ -213,4 +220,28 @@ pub fn human(summary: &Value, dir: &Path) -> String {
     }
     out.push_str(&format!("  wrote {}\n", dir.display()));
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_run_says_why_on_the_terminal() {
+        let s = json!({
+            "scenario": "swarm64",
+            "mode": "lockstep",
+            "wall_s": 0.4,
+            "ending": "child-failed",
+            "failure": "agent-62 (pid 25859) killed by signal 15 (SIGTERM)",
+            "ticks": { "count": 0, "planned": 1000 },
+        });
+        let text = human(&s, Path::new("/runs/x"));
+        assert!(
+            text.contains("FAILED:    agent-62 (pid 25859) killed by signal 15 (SIGTERM) (logs: /runs/x/logs)"),
+            "{text}"
+        );
+        let ok = json!({ "ending": "completed", "ticks": { "count": 1, "planned": 1 } });
+        assert!(!human(&ok, Path::new("/runs/x")).contains("FAILED"));
+    }
 }

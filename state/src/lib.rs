@@ -76,6 +76,9 @@ pub enum QpStatus {
     Disabled,
     /// u_n (clamped to U) already satisfies every row: exact optimum, no solve.
     Skipped,
+    /// One row binds: u_n's projection onto its half-space lies in U and
+    /// satisfies every row, hence is the exact optimum (closed form, no solve).
+    Projected,
     /// Hard QP solved to optimality by clarabel.
     Solved,
     /// Hard QP infeasible; the slack-relaxed QP was solved.
@@ -85,11 +88,12 @@ pub enum QpStatus {
 }
 
 impl QpStatus {
-    /// A QP solve was attempted (Solved, Relaxed or Failed).
+    /// The QP was solved or a solve attempted (Projected, Solved, Relaxed or
+    /// Failed): some row was violated at u_n.
     pub fn attempted(self) -> bool {
         matches!(
             self,
-            QpStatus::Solved | QpStatus::Relaxed | QpStatus::Failed
+            QpStatus::Projected | QpStatus::Solved | QpStatus::Relaxed | QpStatus::Failed
         )
     }
     /// The hard QP was infeasible or failed (Relaxed or Failed).
@@ -103,7 +107,8 @@ impl QpStatus {
 pub struct QpReport {
     /// What the QP did.
     pub status: QpStatus,
-    /// Wall time spent in clarabel (0 when skipped), microseconds.
+    /// Wall time spent solving (the closed form or clarabel; 0 when
+    /// skipped), microseconds.
     pub solve_us: f64,
     /// Number of robust ECBF rows (obstacles + peers) active at the solution.
     pub active_rows: u32,
@@ -203,6 +208,7 @@ mod tests {
     fn qp_status_classes() {
         assert!(!QpStatus::Disabled.attempted() && !QpStatus::Skipped.attempted());
         assert!(QpStatus::Solved.attempted() && !QpStatus::Solved.infeasible());
+        assert!(QpStatus::Projected.attempted() && !QpStatus::Projected.infeasible());
         assert!(QpStatus::Relaxed.infeasible() && QpStatus::Failed.infeasible());
     }
 

@@ -77,6 +77,9 @@ pub struct QpMetrics {
     pub disabled: u64,
     /// Reports with [`state::QpStatus::Skipped`].
     pub skipped: u64,
+    /// Reports with [`state::QpStatus::Projected`] (one binding row, closed form).
+    #[serde(default)]
+    pub projected: u64,
     /// Reports with [`state::QpStatus::Solved`].
     pub solved: u64,
     /// Reports with [`state::QpStatus::Relaxed`].
