@@ -546,6 +546,9 @@ fn up(
     }
     if !quiet {
         print!("{}", report::human(&summary, dir));
+    } else if let Some(why) = summary["failure"].as_str() {
+        // Quiet keeps the terminal clear, not the reason a run failed.
+        eprintln!("FAILED: {why} (logs: {})", dir.join("logs").display());
     }
     // Files the run could not write (the summary says which): an I/O error.
     if let Some(e) = summary["output_errors"].as_array().and_then(|a| a.first()) {

@@ -84,6 +84,7 @@ pub(super) fn supervise(
         col: Collected::new(n),
         shutdown: Shutdown::default(),
         agent_exits: Vec::new(),
+        undecided: Vec::new(),
         restarts: Vec::new(),
         started,
         run_ids,
@@ -157,6 +158,9 @@ struct Supervisor<'a> {
     col: Collected,
     shutdown: Shutdown,
     agent_exits: Vec<AgentExit>,
+    /// Agents that died before the plant's tick 0 was read, and when they
+    /// were reaped ([`Supervisor::reap_children`]).
+    undecided: Vec<(usize, Instant)>,
     /// (follower 0-based, pid, plant tick).
     restarts: Vec<(usize, u32, u64)>,
     started: Instant,
@@ -192,6 +196,13 @@ struct FirstWiring {
 /// How long after tick 0 the first `connections.json` waits for agents'
 /// reports still in their pipes.
 const FIRST_WIRING_WAIT: Duration = Duration::from_secs(1);
+
+/// How long the death of an agent reaped before the plant's tick-0 report
+/// was read waits for that report. The plant writes it before any tick,
+/// so before any scripted kill, but its reader thread may deliver it after
+/// the killed agent is reaped (a fast lockstep run reaches tick 300 in
+/// ~40 ms).
+const UNDECIDED_WAIT: Duration = Duration::from_millis(500);
 
 impl Supervisor<'_> {
     /// Until every child is reaped (and no restart is pending).
@@ -456,7 +467,10 @@ impl Supervisor<'_> {
         });
     }
 
-    /// Reap and classify exits.
+    /// Reap and classify exits. An agent that died (not exit 0) before the
+    /// plant's tick 0 was read is judged once it is read, the plant is
+    /// gone, or [`UNDECIDED_WAIT`] has passed: a scripted kill comes after
+    /// tick 0, a death in set-up fails the run.
     fn reap_children(&mut self) {
         for slot in 0..self.procs.len() {
             let was = self.procs[slot].reaped.is_some();
@@ -464,8 +478,23 @@ impl Supervisor<'_> {
                 // Read everything the child wrote before judging its exit.
                 self.procs[slot].join_reader();
                 self.drain_lines();
-                self.judge_exit(slot);
+                let r = self.procs[slot].reaped.map(|r| r.exit);
+                let early_death = slot != 0 && !self.col.ready && r != Some(Exit::Code(0));
+                if early_death && self.procs[0].reaped.is_none() {
+                    self.undecided.push((slot, Instant::now()));
+                } else {
+                    self.judge_exit(slot);
+                }
             }
+        }
+        let plant_gone = self.procs[0].reaped.is_some();
+        let ready = self.col.ready;
+        let (due, wait): (Vec<_>, Vec<_>) = std::mem::take(&mut self.undecided)
+            .into_iter()
+            .partition(|(_, at)| ready || plant_gone || at.elapsed() > UNDECIDED_WAIT);
+        self.undecided = wait;
+        for (slot, _) in due {
+            self.judge_exit(slot);
         }
     }
 
