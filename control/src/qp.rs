@@ -445,6 +445,11 @@ mod tests {
         SafetyFilter::new(V3::repeat(15.0), 1e4)
     }
 
+    /// The row g·u ≥ c.
+    fn row(g: [f64; 3], c: f64) -> Row {
+        Row { g: V3::from(g), c }
+    }
+
     #[test]
     fn skipped_when_nominal_is_feasible() {
         let mut f = filter();
@@ -488,15 +493,9 @@ mod tests {
         // u_x + u_y ≥ 28 from u_n = 0: the projection (14, 14) is inside
         // |u| ≤ 15; with u_x + 0.1 u_y ≥ 16 it is not.
         let un = V3::zeros();
-        let inside = [Row {
-            g: V3::new(1.0, 1.0, 0.0),
-            c: 28.0,
-        }];
+        let inside = [row([1.0, 1.0, 0.0], 28.0)];
         assert_eq!(f.filter(&un, &inside).report.status, QpStatus::Projected);
-        let outside = [Row {
-            g: V3::new(1.0, 0.1, 0.0),
-            c: 16.0,
-        }];
+        let outside = [row([1.0, 0.1, 0.0], 16.0)];
         let r = f.filter(&un, &outside);
         assert_eq!(r.report.status, QpStatus::Solved);
         assert!(
@@ -506,16 +505,7 @@ mod tests {
         );
         // Two rows that both bind: u_x ≥ 1 and u_y ≥ 1 from u_n = 0; each
         // projection breaks the other row; the optimum is (1, 1, 0).
-        let two = [
-            Row {
-                g: V3::new(1.0, 0.0, 0.0),
-                c: 1.0,
-            },
-            Row {
-                g: V3::new(0.0, 1.0, 0.0),
-                c: 1.0,
-            },
-        ];
+        let two = [row([1.0, 0.0, 0.0], 1.0), row([0.0, 1.0, 0.0], 1.0)];
         let r = f.filter(&un, &two);
         assert_eq!(r.report.status, QpStatus::Solved);
         assert!((r.u - V3::new(1.0, 1.0, 0.0)).norm() < 1e-6, "{:?}", r.u);
