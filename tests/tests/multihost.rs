@@ -318,7 +318,13 @@ struct Seen {
     gone_at: Option<Instant>,
 }
 
-/// Looks at processes' states (`/proc/<pid>/stat`) every 200 µs until dropped.
+/// Looks at the states (`/proc/<pid>/stat`) of the children of a
+/// process every 200 µs until dropped. It finds the children itself, from
+/// the moment it is made until `agents` of them run `agent`: made right
+/// after `orchestrator join` is started, it watches the join's agents from
+/// their fork, before the run can begin (a lockstep stall of a few hundred ticks is
+/// over in milliseconds, sooner than a test can list the agents and start
+/// looking).
 struct Watcher {
     stop: Arc<AtomicBool>,
     seen: Arc<Mutex<Vec<(u32, Seen)>>>,
@@ -326,17 +332,23 @@ struct Watcher {
 }
 
 impl Watcher {
-    fn new(pids: &[u32]) -> Watcher {
+    fn children_of(parent: u32, agents: usize) -> Watcher {
         let stop = Arc::new(AtomicBool::new(false));
-        let seen = Arc::new(Mutex::new(
-            pids.iter()
-                .map(|&p| (p, Seen::default()))
-                .collect::<Vec<_>>(),
-        ));
+        let seen = Arc::new(Mutex::new(Vec::<(u32, Seen)>::new()));
         let (st, sn) = (Arc::clone(&stop), Arc::clone(&seen));
         let thread = std::thread::spawn(move || {
+            let mut found = false;
             while !st.load(Ordering::Relaxed) {
-                for (pid, s) in sn.lock().expect("watcher").iter_mut() {
+                let mut seen = sn.lock().expect("watcher");
+                if !found {
+                    for k in children_of(parent) {
+                        if !seen.iter().any(|(p, _)| *p == k) {
+                            seen.push((k, Seen::default()));
+                        }
+                    }
+                    found = seen.iter().filter(|(p, _)| comm(*p) == "agent").count() >= agents;
+                }
+                for (pid, s) in seen.iter_mut() {
                     let state = std::fs::read_to_string(format!("/proc/{pid}/stat"))
                         .ok()
                         .and_then(|t| t.rfind(')').and_then(|i| t[i + 1..].trim().chars().next()));
@@ -348,6 +360,7 @@ impl Watcher {
                         _ => {}
                     }
                 }
+                drop(seen);
                 std::thread::sleep(Duration::from_micros(200));
             }
         });
@@ -417,24 +430,19 @@ fn scripted_stall_and_kill_of_a_remote_follower_equal_in_process() {
     let sc = paper_with(
         dir.path(),
         "remote-faults",
-        "[[faults]]\nkind = \"stall\"\nagent = 3\nat = 0.3\nduration = 0.3\n\n\
+        "[[faults]]\nkind = \"stall\"\nagent = 3\nat = 0.2\nduration = 0.5\n\n\
          [[faults]]\nkind = \"kill\"\nagent = 3\nat = 0.8\n",
     );
     let reference = in_process(dir.path(), &sc, duration);
 
     let (mut o, endpoint) = up_deployed(dir.path(), &sc, DEPLOY, "lockstep", duration);
     let mut join = join_lab2(dir.path(), &sc, &endpoint, duration);
+    let watch = Watcher::children_of(join.pid, 2);
     assert!(
         join.wait_for_agents(2, Duration::from_secs(60)),
         "the join did not start followers 3 and 4:\n{}",
         join.output()
     );
-    let remote: Vec<u32> = join
-        .agents()
-        .into_iter()
-        .filter(|&p| comm(p) == "agent")
-        .collect();
-    let watch = Watcher::new(&remote);
     let st = o.wait(Duration::from_secs(120));
     assert!(st.success(), "{}\njoin:\n{}", o.output(), join.output());
     let js = join.wait(Duration::from_secs(30));
@@ -608,17 +616,12 @@ fn live_stall_and_kill_of_remote_followers() {
     let dir = tempfile::tempdir().expect("temp dir");
     let (mut o, endpoint) = up_split(dir.path(), "realtime", "3");
     let mut join = join_lab2(dir.path(), &paper(), &endpoint, "3");
+    let watch = Watcher::children_of(join.pid, 2);
     assert!(
         join.wait_for_agents(2, Duration::from_secs(30)),
         "{}",
         join.output()
     );
-    let remote: Vec<u32> = join
-        .agents()
-        .into_iter()
-        .filter(|&p| comm(p) == "agent")
-        .collect();
-    let watch = Watcher::new(&remote);
     let wiring = o.out.join("connections.json");
     assert!(
         wait_until(Duration::from_secs(20), || wiring.exists()),
