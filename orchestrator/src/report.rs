@@ -190,8 +190,17 @@ pub fn human(summary: &Value, dir: &Path) -> String {
     ));
     let metres =
         |v: Option<f64>, digits: usize| v.map_or("n/a".into(), |e| format!("{e:.digits$} m"));
+    let dead: Vec<String> = summary["tracking"]["dead_at_end"]
+        .as_array()
+        .map(|a| a.iter().map(|f| f.to_string()).collect())
+        .unwrap_or_default();
+    let dead = match dead.len() {
+        0 => String::new(),
+        1 => format!("  (follower {} dead: not counted)", dead[0]),
+        _ => format!("  (followers {} dead: not counted)", dead.join(", ")),
+    };
     out.push_str(&format!(
-        "  tracking:  settles {}  final error {}  max error {}\n",
+        "  tracking:  settles {}  final error {}  max error {}{dead}\n",
         secs(g(&["tracking", "settle_time_s"])),
         metres(g(&["tracking", "final_error_m"]), 4),
         metres(g(&["tracking", "max_error_m"]), 3),
@@ -243,5 +252,28 @@ mod tests {
         );
         let ok = json!({ "ending": "completed", "ticks": { "count": 1, "planned": 1 } });
         assert!(!human(&ok, Path::new("/runs/x")).contains("FAILED"));
+    }
+
+    #[test]
+    fn the_tracking_line_names_the_dead_followers_it_leaves_out() {
+        let line = |dead: Value| {
+            let s = json!({
+                "ending": "completed",
+                "ticks": { "count": 1, "planned": 1 },
+                "tracking": { "final_error_m": 0.02, "dead_at_end": dead },
+            });
+            let text = human(&s, Path::new("/runs/x"));
+            text.lines()
+                .find(|l| l.contains("tracking:"))
+                .map(str::to_owned)
+                .unwrap_or_else(|| panic!("no tracking line in {text}"))
+        };
+        assert!(
+            line(json!([])).ends_with("max error n/a"),
+            "{}",
+            line(json!([]))
+        );
+        assert!(line(json!([3])).ends_with("(follower 3 dead: not counted)"));
+        assert!(line(json!([2, 5])).ends_with("(followers 2, 5 dead: not counted)"));
     }
 }

@@ -33,6 +33,14 @@
 //! `non_finite_rows` (first one: `first_non_finite_tick`), each non-finite
 //! value in `non_finite_values`.
 //!
+//! The settle metrics (tracking, leader observer, disturbance observer)
+//! and the final and largest tracking error are over the followers whose
+//! agent is not dead at that tick: a killed agent's UAV holds, then brakes
+//! to hover, and no longer follows the leader (its rows stay in
+//! `trajectory.csv`, its fault report has its error; a restarted agent
+//! counts again from its first tick back). Safety (h, distances) counts
+//! every UAV, dead or not: it is still in the air.
+//!
 //! Rows are written every `decimation` ticks, and always at a tick where a
 //! follower's status is `diverged` (the last tick of that run). They reach
 //! the file in whole lines, at least once a second of wall time
@@ -165,13 +173,15 @@ pub fn h_min(p: &V3, obstacles: &[state::ObstacleState]) -> f64 {
 /// What one tick adds up over its followers (the settle metrics and the
 /// violating-tick count need every follower of the tick).
 struct TickTally {
-    /// max_i err over the finite errors.
+    /// Followers counted in the settle metrics (their agent is not dead).
+    counted: usize,
+    /// max_i err over the finite errors of the counted followers.
     max_err: f64,
-    /// Some follower's error is not finite.
+    /// Some counted follower's error is not finite.
     err_bad: bool,
-    /// Every follower reported and its distributed observer is settled.
+    /// Every counted follower reported and its distributed observer is settled.
     observer_ok: bool,
-    /// Every follower reported and its disturbance observer is settled.
+    /// Every counted follower reported and its disturbance observer is settled.
     dob_ok: bool,
     /// Some h < 0.
     any_violation: bool,
@@ -180,6 +190,7 @@ struct TickTally {
 impl TickTally {
     fn new() -> Self {
         TickTally {
+            counted: 0,
             max_err: 0.0,
             err_bad: false,
             observer_ok: true,
@@ -258,6 +269,8 @@ pub struct Recorder<W: Write> {
     // tracking
     tracking: Settle,
     final_err: Option<f64>,
+    /// Followers (1-based) whose agent was dead at the last recorded tick.
+    dead_at_end: Vec<usize>,
     /// Largest finite error and its first time.
     max_err: Option<(f64, f64)>,
     observer: Settle,
@@ -329,6 +342,7 @@ impl<W: Write> Recorder<W> {
             min_pair: [0, 0],
             tracking: Settle::default(),
             final_err: None,
+            dead_at_end: Vec::new(),
             max_err: None,
             observer: Settle::default(),
             dob: Settle::default(),
@@ -374,8 +388,16 @@ impl<W: Write> Recorder<W> {
             self.sample_world(world);
         }
         let mut tally = TickTally::new();
+        self.dead_at_end.clear();
         for (i, (f, report)) in world.followers.iter().zip(reports).enumerate() {
-            let err = self.tracking_error(i, f, world, &mut tally);
+            let status_i = status.and_then(|s| s.get(i)).copied();
+            // A dead agent's UAV (hold, then brake to hover) no longer
+            // follows: left out of the swarm's settle metrics.
+            let counted = status_i != Some(FollowerStatus::Dead);
+            if !counted {
+                self.dead_at_end.push(i + 1);
+            }
+            let err = self.tracking_error(i, f, world, counted.then_some(&mut tally));
             let h_min = self.barriers(i, f, world, &mut tally);
             if !state::finite(&f.p, &f.v)
                 || !err.is_finite()
@@ -384,7 +406,7 @@ impl<W: Write> Recorder<W> {
                 self.non_finite_rows += 1;
                 self.first_non_finite_tick.get_or_insert(world.tick);
             }
-            let (u, un) = self.report_inputs(i, report.as_ref(), world, plant, &mut tally);
+            let (u, un) = self.report_inputs(i, report.as_ref(), world, plant, counted, &mut tally);
             let u = match applied.and_then(|a| a.get(i)) {
                 Some(a) if a.iter().all(|c| c.is_finite()) => *a,
                 _ => u,
@@ -399,10 +421,7 @@ impl<W: Write> Recorder<W> {
                     un,
                     err,
                     h_min,
-                    status: status
-                        .and_then(|s| s.get(i))
-                        .copied()
-                        .unwrap_or(FollowerStatus::Ok),
+                    status: status_i.unwrap_or(FollowerStatus::Ok),
                 };
                 row.write(self.csv.rows())?;
                 self.rows_written += 1;
@@ -476,16 +495,21 @@ impl<W: Write> Recorder<W> {
         self.non_finite += nf;
     }
 
-    /// Follower i's tracking error against the TRUE leader; updates the
+    /// Follower i's tracking error against the TRUE leader; with a
+    /// `tally` (a follower counted in the settle metrics) it updates the
     /// run's largest error and the tick's.
     fn tracking_error(
         &mut self,
         i: usize,
         f: &FollowerState,
         world: &World,
-        tally: &mut TickTally,
+        tally: Option<&mut TickTally>,
     ) -> f64 {
         let err = tracking_error(&f.p, &world.leader.p, &self.offsets[i]);
+        let Some(tally) = tally else {
+            return err;
+        };
+        tally.counted += 1;
         if !err.is_finite() {
             tally.err_bad = true;
             return err;
@@ -530,27 +554,31 @@ impl<W: Write> Recorder<W> {
         h_min
     }
 
-    /// Observers and QP from follower i's report. Returns (u, u_n) of the
-    /// report: u zeroed if non-finite, both zero without a report.
+    /// Observers and QP from follower i's report (its observers in the
+    /// settle metrics when `counted`). Returns (u, u_n) of the report: u
+    /// zeroed if non-finite, both zero without a report.
     fn report_inputs(
         &mut self,
         i: usize,
         report: Option<&AgentOutput>,
         world: &World,
         plant: &Plant,
+        counted: bool,
         tally: &mut TickTally,
     ) -> (V3, V3) {
         let Some(r) = report else {
-            tally.observer_ok = false;
-            tally.dob_ok = false;
+            tally.observer_ok &= !counted;
+            tally.dob_ok &= !counted;
             self.qp.missing += 1;
             return (V3::zeros(), V3::zeros());
         };
-        let ok_obs = inf_norm(&(r.chi - world.leader.p)) < OBSERVER_SETTLE
-            && inf_norm(&(r.zeta - world.leader.v)) < OBSERVER_SETTLE;
-        tally.observer_ok &= ok_obs;
-        let theta = plant.disturbance(i, world.t);
-        tally.dob_ok &= inf_norm(&(r.theta_hat - theta)) < DO_SETTLE;
+        if counted {
+            let ok_obs = inf_norm(&(r.chi - world.leader.p)) < OBSERVER_SETTLE
+                && inf_norm(&(r.zeta - world.leader.v)) < OBSERVER_SETTLE;
+            tally.observer_ok &= ok_obs;
+            let theta = plant.disturbance(i, world.t);
+            tally.dob_ok &= inf_norm(&(r.theta_hat - theta)) < DO_SETTLE;
+        }
         self.count_qp(r);
         if r.qp.status.attempted() {
             self.qp_active_since_sample[i] = true;
@@ -610,12 +638,17 @@ impl<W: Write> Recorder<W> {
             self.non_finite += 1;
         }
         // A non-finite error never counts as settled and leaves the tick's
-        // error undefined (counted in `non_finite_values`).
-        self.final_err = (!tally.err_bad).then_some(tally.max_err);
-        self.tracking
-            .update(!tally.err_bad && tally.max_err < TRACKING_SETTLE_M, t);
-        self.observer.update(tally.observer_ok, t);
-        self.dob.update(tally.dob_ok, t);
+        // error undefined (counted in `non_finite_values`); a tick without
+        // a counted follower (every agent dead) has no error and settles
+        // nothing.
+        let any = tally.counted > 0;
+        self.final_err = (any && !tally.err_bad).then_some(tally.max_err);
+        self.tracking.update(
+            any && !tally.err_bad && tally.max_err < TRACKING_SETTLE_M,
+            t,
+        );
+        self.observer.update(any && tally.observer_ok, t);
+        self.dob.update(any && tally.dob_ok, t);
     }
 
     fn count_qp(&mut self, r: &AgentOutput) {
@@ -692,6 +725,7 @@ impl<W: Write> Recorder<W> {
                 final_error_m: self.final_err,
                 max_error_m: self.max_err.map(|(e, _)| e),
                 max_error_time_s: self.max_err.map(|(_, t)| t),
+                dead_at_end: self.dead_at_end,
             },
             observer: self.observer.metric(),
             disturbance_observer: self.dob.metric(),

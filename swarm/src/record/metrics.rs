@@ -41,20 +41,28 @@ pub struct SafetyMetrics {
     pub min_inter_agent_pair: Option<[usize; 2]>,
 }
 
-/// Formation-tracking metrics (err against the TRUE leader).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// Formation-tracking metrics (err against the TRUE leader), over the
+/// followers whose agent is not dead at that tick (status `dead`: its UAV
+/// holds, then brakes to hover, and no longer follows; its `err` is in
+/// `trajectory.csv` and in its fault's report).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct TrackingMetrics {
     /// First t with max_i err < 0.1 m (null: never).
     pub settle_time_s: Option<f64>,
     /// Start of the final stretch with max_i err < 0.1 m (null: not settled at the end).
     pub settled_since_s: Option<f64>,
     /// max_i err at the last recorded tick (m; null when some error of that
-    /// tick is not finite, see [`RunMetrics::non_finite_rows`]).
+    /// tick is not finite, see [`RunMetrics::non_finite_rows`], or every
+    /// agent was dead).
     pub final_error_m: Option<f64>,
     /// max over i and t of the finite errors (m; null: none).
     pub max_error_m: Option<f64>,
     /// First t of that maximum (s).
     pub max_error_time_s: Option<f64>,
+    /// The followers (1-based) whose agent was dead at the last recorded
+    /// tick, left out of the final error and the settle times' end.
+    #[serde(default)]
+    pub dead_at_end: Vec<usize>,
 }
 
 /// QP statistics over every (tick, agent) report.
@@ -155,9 +163,10 @@ pub struct RunMetrics {
     pub safety: SafetyMetrics,
     /// Formation tracking.
     pub tracking: TrackingMetrics,
-    /// Distributed observer (16): every |χ_i − p_0|∞ < 0.01 and |ς_i − v_0|∞ < 0.01.
+    /// Distributed observer (16): every |χ_i − p_0|∞ < 0.01 and |ς_i − v_0|∞
+    /// < 0.01 (every follower whose agent is not dead, as for tracking).
     pub observer: SettleMetric,
-    /// Disturbance observer (10): every |Θ̂_i − Θ_i(t)|∞ < 0.05.
+    /// Disturbance observer (10): every |Θ̂_i − Θ_i(t)|∞ < 0.05 (likewise).
     pub disturbance_observer: SettleMetric,
     /// Safety QP statistics.
     pub qp: QpMetrics,

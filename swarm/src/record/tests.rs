@@ -640,3 +640,54 @@ fn the_diverged_tick_is_written_whatever_the_decimation() {
     let m = rec.finish().expect("finish");
     assert_eq!(m.rows_written, 4, "tick 0 and the diverged tick 7");
 }
+
+#[test]
+fn a_dead_followers_error_is_left_out_of_the_settle_metrics() {
+    // Follower 1 holds its formation point (err 0); follower 2 is 5 m off
+    // and its agent is dead from tick 2 on: the swarm settles at tick 2,
+    // the largest error is follower 2's 5 m of tick 1 (alive then), and the
+    // observers settle once the only follower counted reports settled.
+    let sc = tiny(2, &[], 1, 10.0);
+    let plant = Plant::new(&sc);
+    let mut buf = Vec::new();
+    let mut rec = Recorder::new(&sc, &mut buf).expect("recorder");
+    let settled = Some(report([0.0; 3], QpStatus::Skipped, 0.0));
+    let alive = [FollowerStatus::Ok; 2];
+    let dead = [FollowerStatus::Ok, FollowerStatus::Dead];
+    for k in 0..5u64 {
+        let w = world(&sc, k, &[[0.0; 3], [5.0, 0.0, 0.0]]);
+        let st = if k < 2 { &alive } else { &dead };
+        let reps = [settled, if k < 2 { settled } else { None }];
+        rec.record_full(&w, &plant, &reps, None, Some(st))
+            .expect("record");
+    }
+    let m = rec.finish().expect("finish");
+    let t2 = 2.0 * sc.dt;
+    assert_eq!(m.tracking.settle_time_s, Some(t2));
+    assert_eq!(m.tracking.settled_since_s, Some(t2));
+    assert_eq!(m.tracking.final_error_m, Some(0.0));
+    assert_eq!(m.tracking.max_error_m, Some(5.0));
+    assert_eq!(m.tracking.max_error_time_s, Some(0.0));
+    assert_eq!(m.observer.settle_time_s, Some(0.0));
+    assert_eq!(m.observer.settled_since_s, Some(0.0));
+    // Its rows are written as always, with its error.
+    let l = lines(&buf);
+    let last: Vec<&str> = l[l.len() - 1].split(',').collect();
+    assert_eq!((last[15], last[17]), ("5.000000", "dead"));
+}
+
+#[test]
+fn a_swarm_whose_agents_are_all_dead_settles_nothing() {
+    let sc = tiny(1, &[], 1, 10.0);
+    let plant = Plant::new(&sc);
+    let mut rec = Recorder::new(&sc, std::io::sink()).expect("recorder");
+    let w = world(&sc, 0, &[[0.0; 3]]);
+    rec.record_full(&w, &plant, &[None], None, Some(&[FollowerStatus::Dead]))
+        .expect("record");
+    let m = rec.finish().expect("finish");
+    assert_eq!(m.tracking.settle_time_s, None);
+    assert_eq!(m.tracking.final_error_m, None);
+    assert_eq!(m.tracking.max_error_m, None);
+    assert_eq!(m.observer.settle_time_s, None);
+    assert_eq!(m.disturbance_observer.settle_time_s, None);
+}
