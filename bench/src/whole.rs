@@ -3,7 +3,10 @@
 //! agents as processes), alternated `repeat` times (the order flips every
 //! repetition, so drift of the machine hits both alike); reported are the
 //! wall times, their medians, the ratio of the medians, and whether every
-//! lockstep `trajectory.csv` is byte for byte the in-process one.
+//! lockstep `trajectory.csv` is byte for byte the in-process one. A
+//! lockstep run's wall time is split as the plant saw it: set-up (spawn to
+//! tick 0), the tick loop (per tick, beside the round trip's median: world
+//! published → the plant has every command), and the rest (the end).
 //!
 //! Writes `whole.json` and `whole.md` into the output directory; the runs'
 //! own directories go under `runs/` and are removed after the comparison
@@ -46,6 +49,21 @@ pub struct WholeRun {
     pub wall_s: f64,
     /// Lockstep: its trajectory.csv equals the same repetition's in-process one.
     pub identical_to_in_process: Option<bool>,
+    /// Lockstep: where its wall time went.
+    pub lockstep: Option<LockstepSplit>,
+}
+
+/// A lockstep run's wall time as its plant saw it.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LockstepSplit {
+    /// From the plant's start to tick 0 (s).
+    pub setup_s: f64,
+    /// The plant's tick loop (s).
+    pub tick_loop_s: f64,
+    /// The tick loop per tick (µs).
+    pub per_tick_us: f64,
+    /// Median round trip: world published → the plant has every command (µs).
+    pub round_trip_p50_us: f64,
 }
 
 /// `whole.json`.
@@ -78,7 +96,13 @@ pub fn median(v: &[f64]) -> f64 {
     }
 }
 
-fn one_run(s: &Scenario, dir: &Path, in_process: bool, stop: &Arc<AtomicBool>) -> Result<f64> {
+/// One run: its wall time (s) and, in lockstep, its split.
+fn one_run(
+    s: &Scenario,
+    dir: &Path,
+    in_process: bool,
+    stop: &Arc<AtomicBool>,
+) -> Result<(f64, Option<LockstepSplit>)> {
     rundir::prepare(dir)?;
     if in_process {
         let o = orchestrator::recorded::in_process(s, dir, |_, _| {}, stop)?;
@@ -88,7 +112,7 @@ fn one_run(s: &Scenario, dir: &Path, in_process: bool, stop: &Arc<AtomicBool>) -
         if !o.completed {
             bail!("interrupted");
         }
-        Ok(o.wall_s)
+        Ok((o.wall_s, None))
     } else {
         let mut opts = multiproc::MultiOptions::new(Mode::Lockstep, dir);
         opts.stop = Some(Arc::clone(stop));
@@ -108,7 +132,13 @@ fn one_run(s: &Scenario, dir: &Path, in_process: bool, stop: &Arc<AtomicBool>) -
                 s.ticks()
             );
         }
-        Ok(o.wall_s)
+        let split = LockstepSplit {
+            setup_s: o.setup_ms / 1e3,
+            tick_loop_s: o.loop_wall_s,
+            per_tick_us: o.loop_wall_s * 1e6 / o.ticks_done.max(1) as f64,
+            round_trip_p50_us: o.latency_us.p50,
+        };
+        Ok((o.wall_s, Some(split)))
     }
 }
 
@@ -140,14 +170,17 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
             [false, true]
         };
         let mut wall = [0.0; 2];
+        let mut split = None;
         for (j, in_process) in order.into_iter().enumerate() {
             if stop.load(Ordering::Relaxed) {
                 bail!("interrupted");
             }
             let dir = if in_process { &ip_dir } else { &ls_dir };
             let mode = if in_process { "in-process" } else { "lockstep" };
-            wall[usize::from(!in_process)] = one_run(s, dir, in_process, stop)
+            let (w, sp) = one_run(s, dir, in_process, stop)
                 .with_context(|| format!("repetition {r}, {mode} run in {}", dir.display()))?;
+            wall[usize::from(!in_process)] = w;
+            split = split.or(sp);
             if !opts.quiet {
                 eprintln!(
                     "[{}/{total}] {mode:<10} {:.2} s wall",
@@ -173,12 +206,14 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
             mode: "in-process",
             wall_s: wall[0],
             identical_to_in_process: None,
+            lockstep: None,
         });
         runs.push(WholeRun {
             repetition: r,
             mode: "lockstep",
             wall_s: wall[1],
             identical_to_in_process: Some(identical),
+            lockstep: split,
         });
     }
     if !keep_all {
@@ -219,8 +254,8 @@ impl WholeReport {
              Machine: {}  \nCommand: `{}`  \n\
              Scenario: {} ({} ticks of {} s, {} followers), lockstep (plant and agents as \
              processes) against `--in-process`, alternated.\n\n\
-             | repetition | in-process s | lockstep s | lockstep / in-process | lockstep trajectory.csv |\n\
-             | ---: | ---: | ---: | ---: | --- |\n",
+             | repetition | in-process s | lockstep s | lockstep / in-process | lockstep set-up s | lockstep tick loop s | µs a tick (round trip p50) | lockstep trajectory.csv |\n\
+             | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
             self.scenario,
             self.machine.one_line(),
             self.command,
@@ -231,8 +266,16 @@ impl WholeReport {
         );
         for pair in self.runs.chunks(2) {
             if let [ip, ls] = pair {
+                let (setup, tick_loop, per_tick) = match ls.lockstep {
+                    Some(x) => (
+                        format!("{:.2}", x.setup_s),
+                        format!("{:.2}", x.tick_loop_s),
+                        format!("{:.1} ({:.1})", x.per_tick_us, x.round_trip_p50_us),
+                    ),
+                    None => ("–".into(), "–".into(), "–".into()),
+                };
                 md += &format!(
-                    "| {} | {:.2} | {:.2} | {:.2} | {} |\n",
+                    "| {} | {:.2} | {:.2} | {:.2} | {setup} | {tick_loop} | {per_tick} | {} |\n",
                     ip.repetition,
                     ip.wall_s,
                     ls.wall_s,
@@ -245,7 +288,7 @@ impl WholeReport {
             }
         }
         md += &format!(
-            "| median | {:.2} | {:.2} | {:.2} (of the medians) | {} |\n",
+            "| median | {:.2} | {:.2} | {:.2} (of the medians) | | | | {} |\n",
             self.median_in_process_s,
             self.median_lockstep_s,
             self.ratio,

@@ -180,6 +180,26 @@ fn whole_run_comparison_of_a_short_paper_run() {
     for r in runs {
         assert!(r["wall_s"].as_f64().is_some_and(|w| w > 0.0), "{r}");
     }
+    // The lockstep run's wall time split: set-up and tick loop within it,
+    // the tick loop per tick its loop time over the 500 ticks.
+    assert!(runs[0]["lockstep"].is_null(), "{doc:#}");
+    let split = &runs[1]["lockstep"];
+    let f = |k: &str| {
+        split[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no lockstep.{k} in {doc:#}"))
+    };
+    let wall = runs[1]["wall_s"].as_f64().unwrap_or(0.0);
+    assert!(f("setup_s") > 0.0 && f("tick_loop_s") > 0.0, "{split}");
+    assert!(
+        f("setup_s") + f("tick_loop_s") <= wall,
+        "{split} in {wall} s"
+    );
+    assert!(
+        (f("per_tick_us") - f("tick_loop_s") * 1e6 / 500.0).abs() < 1e-6 * f("per_tick_us"),
+        "{split}"
+    );
+    assert!(f("round_trip_p50_us") > 0.0, "{split}");
     let ratio = doc["ratio"].as_f64().expect("ratio");
     let expect =
         runs[1]["wall_s"].as_f64().unwrap_or(0.0) / runs[0]["wall_s"].as_f64().unwrap_or(1.0);
