@@ -105,7 +105,10 @@ fn one_run(
 ) -> Result<(f64, Option<LockstepSplit>)> {
     rundir::prepare(dir)?;
     if in_process {
-        let o = orchestrator::recorded::in_process(s, dir, |_, _| {}, stop)?;
+        let (o, mcap_error) = orchestrator::recorded::in_process(s, dir, |_, _| {}, stop)?;
+        if let Some(e) = mcap_error {
+            eprintln!("warning: run.mcap: {e}");
+        }
         if let Some(d) = &o.diverged {
             bail!("the in-process run diverged at tick {}", d.tick);
         }

@@ -528,6 +528,8 @@ fn up(
     quiet: bool,
 ) -> Result<ExitCode> {
     let stop = stop_on_signals()?;
+    // Its room on disk now: a run that fills the disk still gets its summary.
+    let summary_file = report::SummaryFile::reserve(dir, s.n_followers())?;
     let bar = progress_bar(s.ticks(), quiet);
     let (metrics, info) = if in_process {
         up_in_process(s, dir, &bar, &stop)?
@@ -536,20 +538,25 @@ fn up(
     };
     bar.finish_and_clear();
     // `None`: the plant died before its final report (`"metrics": null`).
-    let summary = report::summary(&metrics, &info)?;
-    report::write_summary(dir, &summary)?;
+    let mut summary = report::summary(&metrics, &info)?;
     // A diverged run's series run off to infinity: no figures.
     let diverged = matches!(info.ending, Ending::Diverged(_));
     if let Some(m) = metrics.as_ref().filter(|_| with_figures && !diverged) {
         let spans = fault_spans(&summary);
-        figures::draw_all(s, m, &spans, &dir.join("figures")).context("drawing figures")?;
+        if let Err(e) = figures::draw_all(s, m, &spans, &dir.join("figures")) {
+            report::add_output_error(&mut summary, format!("figures: {e:#}"));
+        }
     }
+    // Written before anything is printed, printed whether it could be
+    // written or not: the terminal may be all that is left of the summary.
+    let written = summary_file.write(&summary);
     if !quiet {
         print!("{}", report::human(&summary, dir));
     } else if let Some(why) = summary["failure"].as_str() {
         // Quiet keeps the terminal clear, not the reason a run failed.
         eprintln!("FAILED: {why} (logs: {})", dir.join("logs").display());
     }
+    written.context("the summary printed above is not in the run directory")?;
     // Files the run could not write (the summary says which): an I/O error.
     if let Some(e) = summary["output_errors"].as_array().and_then(|a| a.first()) {
         anyhow::bail!("{} (summary.json was written)", e.as_str().unwrap_or("?"));
@@ -564,7 +571,8 @@ fn up_in_process<'a>(
     bar: &ProgressBar,
     stop: &Arc<AtomicBool>,
 ) -> Result<(Option<RunMetrics>, RunInfo<'a>)> {
-    let o = orchestrator::recorded::in_process(s, dir, |done, _| bar.set_position(done), stop)?;
+    let (o, mcap_error) =
+        orchestrator::recorded::in_process(s, dir, |done, _| bar.set_position(done), stop)?;
     let ending = match (&o.diverged, o.completed) {
         (Some(d), _) => Ending::Diverged(d.clone()),
         (None, true) => Ending::Completed,
@@ -573,6 +581,11 @@ fn up_in_process<'a>(
     let mut extra = serde_json::Map::new();
     extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
     extra.insert("events".into(), serde_json::to_value(&o.events)?);
+    let output_errors: Vec<String> = mcap_error
+        .map(|e| format!("run.mcap: {e}"))
+        .into_iter()
+        .collect();
+    extra.insert("output_errors".into(), serde_json::json!(output_errors));
     extra.insert(
         "rejected_commands".into(),
         serde_json::json!(o.rejected_commands),

@@ -234,6 +234,9 @@ pub struct PlantDone<M, F = serde_json::Value> {
     /// not reading (its pipe was full).
     #[serde(default)]
     pub dropped_reports: u64,
+    /// `run.mcap` could not be written: why (the run's other results stand).
+    #[serde(default)]
+    pub mcap_error: Option<String>,
 }
 
 /// Events of the plant process.
@@ -451,6 +454,7 @@ mod tests {
             diverged: None,
             intrusions: vec![],
             dropped_reports: 0,
+            mcap_error: None,
         }));
         let line = to_line(&ev);
         assert!(line.ends_with('\n'));

@@ -6,7 +6,7 @@
 //! Drawn from the recorder's decimated [`PlotSeries`] with plotters; the font
 //! (DejaVu Sans) is compiled in so no system font library is needed.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Once;
 
 use anyhow::{anyhow, Context, Result};
@@ -48,8 +48,8 @@ pub(crate) fn colour(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow!("plotting: {e:?}")
+fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow!("{e}")
 }
 
 /// A fault interval to shade: start and end (None: to the end) in seconds.
@@ -74,22 +74,29 @@ pub fn draw_all(
         .map(|&(a, b)| (a, b.unwrap_or(end).min(end)))
         .filter(|(a, b)| b > a)
         .collect();
-    trajectories(scenario, s, &new_file(dir, "fig2_trajectories.png")?)?;
+    draw(dir, "fig2_trajectories.png", |p| {
+        trajectories(scenario, s, p)
+    })?;
     if !s.obstacle_radius.is_empty() {
-        snapshots(s, &new_file(dir, "fig3_avoidance.png")?)?;
-        barrier(s, &spans, &new_file(dir, "fig5_barrier_h.png")?)?;
+        draw(dir, "fig3_avoidance.png", |p| snapshots(s, p))?;
+        draw(dir, "fig5_barrier_h.png", |p| barrier(s, &spans, p))?;
     }
-    tracking(s, &spans, &new_file(dir, "fig4_tracking_error.png")?)?;
-    control(s, &spans, &new_file(dir, "fig6_control_input.png")?)?;
+    draw(dir, "fig4_tracking_error.png", |p| tracking(s, &spans, p))?;
+    draw(dir, "fig6_control_input.png", |p| control(s, &spans, p))?;
     Ok(())
 }
 
-/// `dir/name`, created new ([`swarm::outfile::create`]) for the plotting
-/// backend to fill: never an existing file, never through a link.
-fn new_file(dir: &Path, name: &str) -> Result<PathBuf> {
+/// Draw `dir/name` with `figure`: the file is created new
+/// ([`swarm::outfile::create`]: never an existing file, never through a
+/// link) for the plotting backend to fill, and removed if drawing fails (a
+/// full disk leaves no torn PNG).
+fn draw(dir: &Path, name: &str, figure: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let path = dir.join(name);
     swarm::outfile::create(&path).with_context(|| format!("creating {}", path.display()))?;
-    Ok(path)
+    figure(&path).map_err(|e| {
+        let _ = std::fs::remove_file(&path);
+        e.context(format!("drawing {}", path.display()))
+    })
 }
 
 /// Grey bands over the fault intervals, from `lo` to `hi` on the y axis.

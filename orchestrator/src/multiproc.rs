@@ -585,10 +585,17 @@ fn write_connections(
     let p = dir.join(CONNECTIONS_FILE);
     let tmp = dir.join(format!(".{CONNECTIONS_FILE}.tmp"));
     let text = serde_json::to_string_pretty(&v).context("serialising connections.json")?;
-    swarm::outfile::create(&tmp)
-        .and_then(|mut f| f.write_all((text + "\n").as_bytes()))
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &p).with_context(|| format!("writing {}", p.display()))
+    // A temporary file that is not this run's (it exists already) is left alone.
+    let mut f =
+        swarm::outfile::create(&tmp).with_context(|| format!("writing {}", tmp.display()))?;
+    let written = f
+        .write_all((text + "\n").as_bytes())
+        .and_then(|()| std::fs::rename(&tmp, &p))
+        .with_context(|| format!("writing {}", p.display()));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! The in-process run with its `run.mcap` (multi-process runs: the plant
 //! writes it). The file is written on a thread of its own
-//! ([`recording::Mcap`]); a file that cannot be written is reported on
-//! stderr and the run's other results stand.
+//! ([`recording::Mcap`]); a file that cannot be written is reported (the
+//! summary's `output_errors`) and the run's other results stand.
 
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -11,19 +11,19 @@ use swarm::inprocess::{self, InProcessError, InProcessOutcome};
 use swarm::tap::Tap;
 
 /// [`inprocess::run`], writing `out_dir/run.mcap` too when the scenario's
-/// `[output] mcap` is on.
+/// `[output] mcap` is on; the second value: why `run.mcap` is not written.
 pub fn in_process(
     scenario: &Scenario,
     out_dir: &Path,
     progress: impl FnMut(u64, u64),
     stop: &AtomicBool,
-) -> Result<InProcessOutcome, InProcessError> {
-    let mut mcap = if scenario.output.mcap {
-        recording::Mcap::start(out_dir, scenario, || {})
-            .map_err(|e| eprintln!("warning: run.mcap not written: {e}"))
-            .ok()
-    } else {
-        None
+) -> Result<(InProcessOutcome, Option<String>), InProcessError> {
+    let (mut mcap, mut mcap_error) = match scenario.output.mcap {
+        true => match recording::Mcap::start(out_dir, scenario, || {}) {
+            Ok(m) => (Some(m), None),
+            Err(e) => (None, Some(e.to_string())),
+        },
+        false => (None, None),
     };
     let o = inprocess::run_with(
         scenario,
@@ -33,11 +33,9 @@ pub fn in_process(
         mcap.as_mut().map(|m| m as &mut dyn Tap),
     )?;
     if let Some(m) = mcap {
-        if let Err(e) = m.finish(&o.faults) {
-            eprintln!("warning: run.mcap: {e}");
-        }
+        mcap_error = m.finish(&o.faults).err().map(|e| e.to_string());
     }
-    Ok(o)
+    Ok((o, mcap_error))
 }
 
 /// A top view (x–y) of the `/scene` of an MCAP file, read back from the
@@ -157,7 +155,9 @@ mod tests {
         let mut s = scenario::load(&path).expect("paper scenario");
         s.duration = 1.0;
         let dir = tempfile::tempdir().expect("temp dir");
-        let o = in_process(&s, dir.path(), |_, _| {}, &AtomicBool::new(false)).expect("run");
+        let (o, mcap_error) =
+            in_process(&s, dir.path(), |_, _| {}, &AtomicBool::new(false)).expect("run");
+        assert_eq!(mcap_error, None);
         assert!(o.completed);
         let mcap = dir.path().join(recording::FILE_NAME);
         let bytes = std::fs::read(&mcap).expect("run.mcap");

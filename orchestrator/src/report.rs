@@ -123,16 +123,103 @@ pub fn summary<M: Serialize>(metrics: &M, info: &RunInfo<'_>) -> Result<Value> {
     for (k, v) in root {
         head.entry(k).or_insert(v);
     }
-    Ok(Value::Object(head))
+    let mut summary = Value::Object(head);
+    // A trajectory.csv that a failed write stopped is a file not written.
+    let stopped = summary
+        .get("trajectory_stopped")
+        .filter(|t| !t.is_null())
+        .cloned();
+    if let Some(t) = stopped {
+        let from = t["from_tick"].as_u64().unwrap_or(0);
+        let holds = match from {
+            0 => "its header only".to_string(),
+            _ => format!(
+                "the rows before tick {from} (t = {:.3} s)",
+                from as f64 * s.dt
+            ),
+        };
+        add_output_error(
+            &mut summary,
+            format!(
+                "trajectory.csv: {}: it holds {holds}; the metrics cover every tick",
+                t["error"].as_str().unwrap_or("?"),
+            ),
+        );
+    }
+    Ok(summary)
 }
 
-/// Write `summary.json` into `dir`.
-pub fn write_summary(dir: &Path, summary: &Value) -> Result<()> {
-    let path = dir.join("summary.json");
-    let text = serde_json::to_string_pretty(summary).context("serialising summary")?;
-    swarm::outfile::create(&path)
-        .and_then(|mut f| f.write_all((text + "\n").as_bytes()))
-        .with_context(|| format!("writing {}", path.display()))
+/// Add a file the run could not write to `summary`'s `output_errors`.
+pub fn add_output_error(summary: &mut Value, error: String) {
+    if let Value::Object(m) = summary {
+        let list = m.entry("output_errors").or_insert_with(|| json!([]));
+        if let Value::Array(a) = list {
+            a.push(json!(error));
+        }
+    }
+}
+
+/// `summary.json`, with its room on disk taken when the run starts: a run
+/// whose `trajectory.csv` fills the disk still gets its summary. The room
+/// is a hidden `.summary.json.tmp` of [`SummaryFile::room`] bytes, allocated
+/// at once (where the file system can); the summary is written into it,
+/// cut to its length and renamed into place. Dropped unwritten (the run
+/// failed before), the hidden file is removed.
+pub struct SummaryFile {
+    tmp: std::path::PathBuf,
+    path: std::path::PathBuf,
+    file: std::fs::File,
+    renamed: bool,
+}
+
+impl SummaryFile {
+    /// Bytes kept for the summary of a swarm of `followers` (the paper's
+    /// is ~13 KB, a 64-follower run's ~170 KB; a larger one takes the rest
+    /// as it is written).
+    pub fn room(followers: usize) -> u64 {
+        (64 << 10) + (4 << 10) * followers as u64
+    }
+
+    /// Take the room for `summary.json` in the run directory `dir`.
+    pub fn reserve(dir: &Path, followers: usize) -> Result<Self> {
+        let tmp = dir.join(".summary.json.tmp");
+        let file =
+            swarm::outfile::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        // A file system that cannot allocate ahead (EOPNOTSUPP) gives the
+        // summary its room when it is written, as any other file.
+        let _ = rustix::fs::fallocate(
+            &file,
+            rustix::fs::FallocateFlags::empty(),
+            0,
+            Self::room(followers),
+        );
+        Ok(SummaryFile {
+            tmp,
+            path: dir.join("summary.json"),
+            file,
+            renamed: false,
+        })
+    }
+
+    /// Write `summary` into the room and put it in place as `summary.json`.
+    pub fn write(mut self, summary: &Value) -> Result<()> {
+        let text = serde_json::to_string_pretty(summary).context("serialising summary")? + "\n";
+        self.file
+            .write_all(text.as_bytes())
+            .and_then(|()| self.file.set_len(text.len() as u64))
+            .and_then(|()| std::fs::rename(&self.tmp, &self.path))
+            .with_context(|| format!("writing {}", self.path.display()))?;
+        self.renamed = true;
+        Ok(())
+    }
+}
+
+impl Drop for SummaryFile {
+    fn drop(&mut self) {
+        if !self.renamed {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 fn num(v: &Value, path: &[&str]) -> Option<f64> {
@@ -168,6 +255,9 @@ pub fn human(summary: &Value, dir: &Path) -> String {
             "  FAILED:    {why} (logs: {})\n",
             dir.join("logs").display()
         ));
+    }
+    for e in summary["output_errors"].as_array().into_iter().flatten() {
+        out.push_str(&format!("  NOT WRITTEN: {}\n", e.as_str().unwrap_or("?")));
     }
     if let Some(d) = summary.get("diverged").filter(|d| !d.is_null()) {
         out.push_str(&format!(

@@ -44,10 +44,28 @@ pub fn init() {
         .unwrap_or(LevelFilter::INFO);
     let _ = tracing_subscriber::fmt()
         .with_max_level(level)
-        .with_writer(std::io::stderr)
+        .with_writer(|| LossyStderr)
         .with_ansi(false)
         .event_format(Line)
         .try_init();
+}
+
+/// stderr that never fails: a line that cannot be written (the run
+/// directory's disk is full) is lost, not the process. On a failed write
+/// `tracing` complains with `eprintln!`, which panics when stderr fails
+/// too: every agent died at its first log line on a full disk.
+struct LossyStderr;
+
+impl std::io::Write for LossyStderr {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let _ = std::io::stderr().write_all(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let _ = std::io::stderr().flush();
+        Ok(())
+    }
 }
 
 /// Name this process in its log lines (`plant`, `agent-2`); the first name

@@ -29,7 +29,7 @@ fn bench_record(c: &mut Criterion) {
         let reports = vec![Some(report); n];
         g.throughput(Throughput::Elements(n as u64));
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-            let mut rec = match Recorder::new(&sc, std::io::BufWriter::new(std::io::sink())) {
+            let mut rec = match Recorder::new(&sc, std::io::sink()) {
                 Ok(r) => r,
                 Err(e) => panic!("recorder: {e}"),
             };

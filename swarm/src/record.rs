@@ -45,7 +45,10 @@
 //! follower's status is `diverged` (the last tick of that run). They reach
 //! the file in whole lines, at least once a second of wall time
 //! ([`FLUSH_EVERY`]): a killed process leaves whole lines, about a second
-//! behind at most.
+//! behind at most. A write that fails (a full disk) stops the file at its
+//! last whole line and not the run: every metric still sees every tick,
+//! and [`RunMetrics::trajectory_stopped`] says from which tick on the rows
+//! are missing.
 
 use dynamics::obstacles::barrier;
 use dynamics::Plant;
@@ -59,7 +62,7 @@ mod lines;
 mod metrics;
 
 use lines::WholeLines;
-pub use lines::{last_recorded_tick, FLUSH_BYTES, FLUSH_EVERY};
+pub use lines::{last_recorded_tick, CsvStopped, CutBack, FLUSH_BYTES, FLUSH_EVERY};
 
 pub use metrics::{
     PlotSeries, QpMetrics, RunMetrics, SafetyMetrics, SettleMetric, TrackingMetrics,
@@ -96,9 +99,10 @@ pub fn series_samples(followers: usize) -> u64 {
 /// Why recording failed.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    /// Writing `trajectory.csv` failed.
+    /// Writing `trajectory.csv`'s header failed (a row that cannot be
+    /// written stops the file instead: [`RunMetrics::trajectory_stopped`]).
     #[error("cannot write trajectory.csv: {0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
     /// A world or report list does not match the scenario.
     #[error("{what}: expected {expected} entries, got {got}")]
     Shape {
@@ -120,6 +124,12 @@ pub enum RecordError {
     /// The solve-time histogram could not be created.
     #[error("cannot create histogram: {0}")]
     Histogram(String),
+}
+
+impl From<std::io::Error> for RecordError {
+    fn from(e: std::io::Error) -> Self {
+        RecordError::Io(e)
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -243,7 +253,7 @@ impl CsvRow<'_> {
 }
 
 /// Writes `trajectory.csv` and accumulates [`RunMetrics`]; see the module docs.
-pub struct Recorder<W: Write> {
+pub struct Recorder<W: Write + CutBack> {
     csv: WholeLines<W>,
     n: usize,
     n_obs: usize,
@@ -251,7 +261,6 @@ pub struct Recorder<W: Write> {
     decimation: u64,
     last_tick: Option<u64>,
     ticks_recorded: u64,
-    rows_written: u64,
     t_last: f64,
     non_finite: u64,
     non_finite_rows: u64,
@@ -282,14 +291,13 @@ pub struct Recorder<W: Write> {
     series: PlotSeries,
 }
 
-impl<W: Write> Recorder<W> {
+impl<W: Write + CutBack> Recorder<W> {
     /// A recorder for `scenario`; writes the CSV header to `csv` at once.
     /// Pass the file itself: rows are buffered here and reach `csv` in
     /// whole lines only, at least once a second ([`FLUSH_EVERY`]).
     pub fn new(scenario: &Scenario, csv: W) -> Result<Self, RecordError> {
         let mut csv = WholeLines::new(csv);
-        writeln!(csv.rows(), "{CSV_HEADER}")?;
-        csv.write_out()?;
+        csv.header(CSV_HEADER)?;
         let n = scenario.followers.len();
         let n_obs = scenario.obstacles.len();
         let samples = series_samples(n);
@@ -327,7 +335,6 @@ impl<W: Write> Recorder<W> {
             decimation: u64::from(scenario.decimation.max(1)),
             last_tick: None,
             ticks_recorded: 0,
-            rows_written: 0,
             t_last: 0.0,
             non_finite: 0,
             non_finite_rows: 0,
@@ -381,8 +388,9 @@ impl<W: Write> Recorder<W> {
         self.begin_tick(world, reports)?;
         let t = world.t;
         // The tick a run diverged is always written (its last).
-        let write_rows = world.tick.is_multiple_of(self.decimation)
-            || status.is_some_and(|s| s.contains(&FollowerStatus::Diverged));
+        let write_rows = (world.tick.is_multiple_of(self.decimation)
+            || status.is_some_and(|s| s.contains(&FollowerStatus::Diverged)))
+            && self.csv.open();
         let sample = world.tick.is_multiple_of(self.series.stride);
         if sample {
             self.sample_world(world);
@@ -423,15 +431,14 @@ impl<W: Write> Recorder<W> {
                     h_min,
                     status: status_i.unwrap_or(FollowerStatus::Ok),
                 };
-                row.write(self.csv.rows())?;
-                self.rows_written += 1;
+                row.write(self.csv.row(world.tick))?;
             }
             if sample {
                 self.sample_follower(i, f, err, u, un);
             }
         }
         if write_rows {
-            self.csv.line_end()?;
+            self.csv.line_end();
         }
         self.end_tick(world, tally);
         Ok(())
@@ -674,7 +681,7 @@ impl<W: Write> Recorder<W> {
 
     /// Flush the CSV and return the metrics.
     pub fn finish(mut self) -> Result<RunMetrics, RecordError> {
-        self.csv.write_out()?;
+        self.csv.write_out();
         let recorded = self.ticks_recorded > 0;
         // Per (agent, obstacle): None without a finite h.
         let grid = |v: &[f64]| -> Vec<Vec<Option<f64>>> {
@@ -704,7 +711,8 @@ impl<W: Write> Recorder<W> {
         let pair_found = self.min_pair_d2.is_finite();
         Ok(RunMetrics {
             ticks_recorded: self.ticks_recorded,
-            rows_written: self.rows_written,
+            rows_written: self.csv.rows_out(),
+            trajectory_stopped: self.csv.stopped().cloned(),
             t_last: self.t_last,
             non_finite_values: self.non_finite,
             non_finite_rows: self.non_finite_rows,

@@ -402,3 +402,72 @@ fn a_file_that_cannot_be_written_is_named_and_the_summary_still_written() {
     all.push(plant);
     o.assert_clean(&all);
 }
+
+/// A `trajectory.csv` that can no longer grow (as on a full disk) stops at
+/// its last whole row and not the run: every tick is run and in the
+/// metrics, the summary is written and says from which tick the rows are
+/// missing, and the run exits 1 (an output error), leaving nothing behind.
+#[test]
+fn a_full_disk_stops_the_trajectory_not_the_run() {
+    let _g = serial();
+    let d = tmp();
+    let out = d.path().join("full");
+    // 100 s of the paper is ~7.6 MB of rows; 4 MiB is reached half way.
+    let limit = 4 << 20;
+    let mut o = Orch::up_with(
+        &paper(),
+        &out,
+        &["--duration", "100", "--no-mcap", "--mode", "lockstep"],
+        Some(ProcessSetting::FileSizeLimit(limit)),
+    );
+    o.expect_children(4);
+    let st = o.wait(RUN_TIMEOUT);
+    assert_eq!(st.code(), Some(1), "{}", o.output());
+    assert!(
+        o.output().contains("trajectory.csv: File too large"),
+        "{}",
+        o.output()
+    );
+    let s = o.summary();
+    assert_eq!(s["ticks"]["count"], 100_000, "every tick was run: {s}");
+    assert_eq!(s["ending"], "completed", "{s}");
+    let from = s["trajectory_stopped"]["from_tick"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no trajectory_stopped: {}", s["trajectory_stopped"]));
+    assert!(from > 10_000 && from < 90_000, "stopped at tick {from}");
+    assert!(
+        s["output_errors"][0]
+            .as_str()
+            .is_some_and(|e| e.contains(&format!("rows before tick {from}"))),
+        "{}",
+        s["output_errors"]
+    );
+    assert!(
+        s["safety"]["min_h"].as_f64().is_some_and(|h| h > 0.0),
+        "{s}"
+    );
+    let csv = std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory.csv");
+    assert!(csv.len() as u64 <= limit);
+    assert!(csv.ends_with('\n'), "cut back to whole rows");
+    let rows = csv.lines().count() as u64 - 1;
+    assert_eq!(
+        Some(rows),
+        s["rows_written"].as_u64(),
+        "rows_written counts the file's rows"
+    );
+    assert_eq!(
+        rows,
+        from / 10 * 4,
+        "every row before tick {from}, none after"
+    );
+    let hidden: Vec<_> = std::fs::read_dir(&out)
+        .expect("run dir")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "left behind: {hidden:?}");
+    let (plant, mut all) = pids(&s);
+    all.push(plant);
+    o.assert_clean(&all);
+}

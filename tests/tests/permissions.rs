@@ -74,11 +74,11 @@ fn under_umask_000_another_user_can_neither_reach_nor_command_a_run() {
         .expect("temp dir");
     // Let other users reach the run directory: only the socket stops them.
     std::fs::set_permissions(d.path(), Permissions::from_mode(0o755)).expect("chmod");
-    let mut o = Orch::up_with_umask(
+    let mut o = Orch::up_with(
         &paper(),
         &d.path().join("run"),
         &["--mode", "lockstep"],
-        Some(0),
+        Some(ProcessSetting::Umask(0)),
     );
     o.expect_children(4);
     let run = o.out.clone();

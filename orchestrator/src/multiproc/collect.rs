@@ -290,6 +290,7 @@ mod tests {
             rejected_commands: 0,
             out_of_order_commands: 0,
             dropped_reports: 0,
+            mcap_error: None,
             diverged: Some(state::Divergence {
                 tick: 30,
                 t: 0.03,

@@ -482,7 +482,7 @@ fn shut_down(
         (None, None) => "completed",
     };
     let fault_reports = faults.log.finish();
-    sink::finish_mcap(mcap, &faults.notes, &fault_reports);
+    let mcap_error = mcap.finish(&faults.notes, &fault_reports);
     let dropped_reports = events.dropped();
     if dropped_reports > 0 {
         tracing::warn!(
@@ -512,6 +512,7 @@ fn shut_down(
         diverged,
         intrusions: stats.intrusions.list().to_vec(),
         dropped_reports,
+        mcap_error,
     })));
     Ok(())
 }

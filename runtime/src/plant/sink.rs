@@ -39,7 +39,14 @@ enum Csv {
 /// the writer thread's queue; [`recording::Mcap`]).
 pub(super) struct RecordSink {
     csv: Csv,
+    mcap: McapSink,
+}
+
+/// `run.mcap`, or why it is not written (the scenario may not ask for it:
+/// neither).
+pub(super) struct McapSink {
     mcap: Option<Mcap>,
+    error: Option<String>,
 }
 
 /// Back to normal scheduling (the plant thread may be SCHED_FIFO / SCHED_RR).
@@ -55,23 +62,32 @@ fn leave_realtime(policy: libc::c_int) {
 /// runs only on CPU time no tick needs (its queue holds ~400 000 ticks at
 /// the default decimation; the file is finished after the loop). A file
 /// that cannot be created is reported and the run goes on without it.
-pub(super) fn open_mcap(cfg: &ipc_types::LaunchConfig) -> Option<Mcap> {
+pub(super) fn open_mcap(cfg: &ipc_types::LaunchConfig) -> McapSink {
     let sc = &cfg.scenario;
     if !sc.output.mcap {
-        return None;
+        return McapSink {
+            mcap: None,
+            error: None,
+        };
     }
     match Mcap::start(&cfg.out_dir, sc, || leave_realtime(libc::SCHED_IDLE)) {
-        Ok(m) => Some(m),
+        Ok(m) => McapSink {
+            mcap: Some(m),
+            error: None,
+        },
         Err(e) => {
             tracing::warn!("run.mcap not written: {e}");
-            None
+            McapSink {
+                mcap: None,
+                error: Some(e.to_string()),
+            }
         }
     }
 }
 
 impl RecordSink {
     /// `trajectory.csv` written on the plant's thread.
-    pub(super) fn inline(rec: Recorder<File>, mcap: Option<Mcap>) -> Self {
+    pub(super) fn inline(rec: Recorder<File>, mcap: McapSink) -> Self {
         RecordSink {
             csv: Csv::Inline(Box::new(rec)),
             mcap,
@@ -81,11 +97,7 @@ impl RecordSink {
     /// `trajectory.csv` written on a recorder thread. `plant` is a copy of
     /// the initial plant: the recorder only uses it for the true
     /// disturbance Θ_i(t), a function of the scenario and t.
-    pub(super) fn thread(
-        mut rec: Recorder<File>,
-        plant: Plant,
-        mcap: Option<Mcap>,
-    ) -> Result<Self> {
+    pub(super) fn thread(mut rec: Recorder<File>, plant: Plant, mcap: McapSink) -> Result<Self> {
         let (tx, rx) = sync_channel::<Tick>(1 << 16);
         let handle = std::thread::Builder::new()
             .name("recorder".into())
@@ -93,7 +105,7 @@ impl RecordSink {
                 leave_realtime(libc::SCHED_OTHER);
                 while let Ok((w, r, a, st)) = rx.recv() {
                     rec.record_full(&w, &plant, &r, Some(&a), Some(&st))
-                        .context("writing trajectory.csv")?;
+                        .context("recording a tick")?;
                 }
                 rec.finish().context("finishing trajectory.csv")
             })
@@ -108,14 +120,14 @@ impl RecordSink {
     }
 
     pub(super) fn record(&mut self, world: &World, plant: &Plant, t: &Applied) -> Result<()> {
-        if let Some(m) = &mut self.mcap {
+        if let Some(m) = &mut self.mcap.mcap {
             // The plant does not see the agents' inboxes: no estimates.
             m.tick(world, t, None);
         }
         match &mut self.csv {
             Csv::Inline(r) => r
                 .record_full(world, plant, &t.reports, Some(&t.inputs), Some(&t.status))
-                .context("writing trajectory.csv"),
+                .context("recording the tick"),
             Csv::Thread { tx, .. } => {
                 let ok = tx.as_ref().is_some_and(|tx| {
                     tx.send((
@@ -135,9 +147,9 @@ impl RecordSink {
         }
     }
 
-    /// Finish `trajectory.csv`; `run.mcap` is finished by [`finish_mcap`]
-    /// once the fault reports exist.
-    pub(super) fn finish(self) -> Result<(RunMetrics, Option<Mcap>)> {
+    /// Finish `trajectory.csv`; `run.mcap` is finished by
+    /// [`McapSink::finish`] once the fault reports exist.
+    pub(super) fn finish(self) -> Result<(RunMetrics, McapSink)> {
         let metrics = match self.csv {
             Csv::Inline(r) => r.finish().context("finishing trajectory.csv")?,
             Csv::Thread { mut tx, handle } => {
@@ -151,16 +163,19 @@ impl RecordSink {
     }
 }
 
-/// The plant's run-log lines and the fault reports into `run.mcap`, then
-/// close it (a failure is reported; the run's other results stand).
-pub(super) fn finish_mcap(mcap: Option<Mcap>, notes: &[RunNote], faults: &[FaultReport]) {
-    let Some(mut m) = mcap else {
-        return;
-    };
-    for n in notes {
-        m.note(n.tick, &n.text);
-    }
-    if let Err(e) = m.finish(faults) {
+impl McapSink {
+    /// The plant's run-log lines and the fault reports into `run.mcap`,
+    /// then close it. `Some`: why it is not written (the run's other
+    /// results stand).
+    pub(super) fn finish(self, notes: &[RunNote], faults: &[FaultReport]) -> Option<String> {
+        let Some(mut m) = self.mcap else {
+            return self.error;
+        };
+        for n in notes {
+            m.note(n.tick, &n.text);
+        }
+        let e = m.finish(faults).err()?;
         tracing::warn!("run.mcap: {e}");
+        Some(e.to_string())
     }
 }

@@ -149,6 +149,10 @@ pub struct RunMetrics {
     pub ticks_recorded: u64,
     /// Data rows written to `trajectory.csv`.
     pub rows_written: u64,
+    /// `trajectory.csv` stopped early: a write failed (a full disk); the
+    /// file holds the rows before `from_tick`, the metrics every tick.
+    #[serde(default)]
+    pub trajectory_stopped: Option<super::CsvStopped>,
     /// t of the last recorded tick (s).
     #[serde(deserialize_with = "state::json::lenient")]
     pub t_last: f64,

@@ -260,24 +260,35 @@ impl Drop for Started {
     }
 }
 
+/// How the orchestrator of a test is started (its children inherit it).
+#[derive(Debug, Clone, Copy)]
+pub enum ProcessSetting {
+    /// This umask.
+    Umask(libc::mode_t),
+    /// No file may grow past this many bytes (RLIMIT_FSIZE, SIGXFSZ
+    /// ignored): a write past it fails as on a full disk.
+    FileSizeLimit(u64),
+}
+
 impl Orch {
     /// `orchestrator up <scenario> --out <out> -q --no-figures <extra...>`.
     pub fn up(scenario: &Path, out: &Path, extra: &[&str]) -> Orch {
-        Self::up_with_umask(scenario, out, extra, None)
+        Self::up_with(scenario, out, extra, None)
     }
 
-    /// [`Orch::up`], the orchestrator started with this umask.
-    pub fn up_with_umask(
+    /// [`Orch::up`], the orchestrator (and so its children) started under
+    /// `setting`.
+    pub fn up_with(
         scenario: &Path,
         out: &Path,
         extra: &[&str],
-        umask: Option<libc::mode_t>,
+        setting: Option<ProcessSetting>,
     ) -> Orch {
         std::fs::create_dir_all(out.parent().unwrap_or(Path::new("/tmp"))).expect("out parent");
         let log = out.with_extension("orchestrator.log");
         let mut args: Vec<&OsStr> = vec![OsStr::new("--out"), out.as_os_str()];
         args.extend(extra.iter().map(OsStr::new));
-        Self::spawn(scenario, &args, None, out, &log, umask)
+        Self::spawn(scenario, &args, None, out, &log, setting)
     }
 
     /// `orchestrator up <scenario> -q --no-figures <extra...>` started in
@@ -308,7 +319,7 @@ impl Orch {
         cwd: Option<&Path>,
         out: &Path,
         log: &Path,
-        umask: Option<libc::mode_t>,
+        setting: Option<ProcessSetting>,
     ) -> Orch {
         let bin = orchestrator_bin();
         let logf = File::create(log).expect("log file");
@@ -324,11 +335,27 @@ impl Orch {
         if let Some(d) = cwd {
             cmd.current_dir(d);
         }
-        if let Some(mask) = umask {
-            // SAFETY: umask is async-signal-safe and cannot fail.
+        if let Some(setting) = setting {
+            // SAFETY: umask, setrlimit and signal are async-signal-safe.
             unsafe {
                 cmd.pre_exec(move || {
-                    libc::umask(mask);
+                    match setting {
+                        ProcessSetting::Umask(mask) => {
+                            libc::umask(mask);
+                        }
+                        ProcessSetting::FileSizeLimit(bytes) => {
+                            let lim = libc::rlimit {
+                                rlim_cur: bytes,
+                                rlim_max: bytes,
+                            };
+                            if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                                return Err(std::io::Error::last_os_error());
+                            }
+                            // A write past the limit then fails (EFBIG),
+                            // as on a full disk, instead of killing.
+                            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                        }
+                    }
                     Ok(())
                 });
             }
