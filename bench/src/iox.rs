@@ -215,6 +215,8 @@ pub fn measure(m: &Measure, r: &mut BenchResult) -> Result<()> {
     let mut opts = MultiOptions::new(mode, &dir);
     opts.placement = Some(m.pin.placement());
     opts.law = LawChoice::Trivial;
+    // No figures are drawn of a measurement.
+    opts.series = false;
     let remote_dir = dir.with_extension("remote");
     let remote = if m.transport == Transport::Zenoh {
         std::fs::create_dir_all(&remote_dir)

@@ -119,6 +119,8 @@ fn one_run(
     } else {
         let mut opts = multiproc::MultiOptions::new(Mode::Lockstep, dir);
         opts.stop = Some(Arc::clone(stop));
+        // No figures are drawn of a measured run.
+        opts.series = false;
         let o = multiproc::run(s, opts)?;
         match &o.stop {
             multiproc::StopReason::Completed => {}

@@ -534,7 +534,7 @@ fn up(
     let (metrics, info) = if in_process {
         up_in_process(s, dir, &bar, &stop)?
     } else {
-        up_multi_process(s, dir, seats, &bar, &stop)?
+        up_multi_process(s, dir, seats, with_figures, &bar, &stop)?
     };
     bar.finish_and_clear();
     // `None`: the plant died before its final report (`"metrics": null`).
@@ -610,10 +610,12 @@ fn up_multi_process<'a>(
     s: &'a Scenario,
     dir: &std::path::Path,
     seats: Seats,
+    with_figures: bool,
     bar: &ProgressBar,
     stop: &Arc<AtomicBool>,
 ) -> Result<(Option<RunMetrics>, RunInfo<'a>)> {
     let mut opts = multiproc::MultiOptions::new(s.mode, dir);
+    opts.series = with_figures;
     if seats.placement.is_some() {
         opts.placement = seats.placement;
     }

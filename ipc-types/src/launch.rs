@@ -239,6 +239,11 @@ pub struct LaunchConfig {
     pub restart: bool,
     /// Agents: the control law to run.
     pub law: LawChoice,
+    /// Plant: keep the figures' series in its final report
+    /// (`RunMetrics::series`, ~8 MB of JSON at 64 followers); false: a run
+    /// without figures leaves them empty.
+    #[serde(default = "yes")]
+    pub series: bool,
     /// Agents: the plant's publishers, the only senders they accept on the
     /// plant's services (the plant's own: default, unused).
     pub plant_ports: crate::PlantPorts,
@@ -246,6 +251,10 @@ pub struct LaunchConfig {
     /// bridge listens (`None` for a run on one host); the plant learns from
     /// it which followers are on other hosts.
     pub bridge: Option<BridgeLaunch>,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// What the plant host's bridge needs beyond the run itself.

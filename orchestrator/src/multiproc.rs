@@ -85,6 +85,10 @@ pub struct MultiOptions {
     pub rt_priority: Option<i32>,
     /// The agents' control law (the paper's; the bench's trivial one).
     pub law: ipc_types::LawChoice,
+    /// The plant keeps the figures' series (`RunMetrics::series`); false
+    /// for a run whose figures are not drawn (its final report is ~8 MB
+    /// lighter at 64 followers, ~0.1 s less after the tick loop).
+    pub series: bool,
     /// A run over several hosts: the deployment and the endpoint of the
     /// plant host's bridge (the `bridge` executable, started beside the
     /// plant; the other hosts join with `orchestrator join`).
@@ -104,6 +108,7 @@ impl MultiOptions {
                 .and_then(|v| Placement::parse(&v)),
             rt_priority: Some(runtime::sched::default_priority(mode)),
             law: ipc_types::LawChoice::Paper,
+            series: true,
             hosts: None,
         }
     }

@@ -124,6 +124,19 @@ impl EventWriter {
         self.dropped
     }
 
+    /// Say in the process's log how many periodic reports (`what`) were
+    /// skipped. Not a fault: a lockstep swarm of many agents keeps both
+    /// cores under the run's realtime policy, so the orchestrator (normal
+    /// policy) reads its pipes late; final reports are never skipped.
+    pub fn log_skipped(&self, what: &str) {
+        if self.dropped > 0 {
+            tracing::info!(
+                "{} periodic {what} reports skipped: the orchestrator had not read the one before (it runs below the run's realtime processes); final reports are never skipped",
+                self.dropped
+            );
+        }
+    }
+
     /// Reports waiting for the pipe (bytes).
     pub fn waiting(&self) -> usize {
         self.pending.len()

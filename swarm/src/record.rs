@@ -289,6 +289,8 @@ pub struct Recorder<W: Write + CutBack> {
     solve_ns: Histogram<u64>,
     qp_active_since_sample: Vec<bool>,
     series: PlotSeries,
+    /// Whether the figures' series is kept ([`Recorder::without_series`]).
+    sampling: bool,
 }
 
 impl<W: Write + CutBack> Recorder<W> {
@@ -357,7 +359,21 @@ impl<W: Write + CutBack> Recorder<W> {
             solve_ns,
             qp_active_since_sample: vec![false; n],
             series,
+            sampling: true,
         })
+    }
+
+    /// A recorder that keeps no figures' series ([`RunMetrics::series`]
+    /// stays empty; a run without figures): every other metric and every
+    /// row is the same.
+    pub fn without_series(mut self) -> Self {
+        self.sampling = false;
+        let stride = self.series.stride;
+        self.series = PlotSeries {
+            stride,
+            ..PlotSeries::default()
+        };
+        self
     }
 
     /// Record tick k: `world` is the world at tick k (before integrating),
@@ -391,7 +407,7 @@ impl<W: Write + CutBack> Recorder<W> {
         let write_rows = (world.tick.is_multiple_of(self.decimation)
             || status.is_some_and(|s| s.contains(&FollowerStatus::Diverged)))
             && self.csv.open();
-        let sample = world.tick.is_multiple_of(self.series.stride);
+        let sample = self.sampling && world.tick.is_multiple_of(self.series.stride);
         if sample {
             self.sample_world(world);
         }

@@ -60,6 +60,7 @@ impl<'a> Launcher<'a> {
             rt_priority: opts.rt_priority,
             restart: false,
             law: opts.law,
+            series: opts.series,
             plant_ports: ipc_types::PlantPorts::default(),
             // The plant learns which followers are remote (never signalled).
             bridge: opts.hosts.clone(),

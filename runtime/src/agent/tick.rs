@@ -358,12 +358,7 @@ impl<L: Law + Clone> TickLoop<L> {
 
     /// The agent's final report.
     pub(super) fn done(&mut self, events: &mut EventWriter) {
-        if events.dropped() > 0 {
-            tracing::warn!(
-                "{} status reports dropped (the orchestrator was not reading)",
-                events.dropped()
-            );
-        }
+        events.log_skipped("status");
         let st = self.follower.inbox().stats();
         events.send(&AgentEvent::Done {
             agent: self.i,

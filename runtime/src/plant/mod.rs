@@ -320,6 +320,10 @@ fn open_outputs(cfg: &LaunchConfig) -> Result<(Plant, RecordSink)> {
     let csv = swarm::outfile::create(&csv_path)
         .with_context(|| format!("creating {}", csv_path.display()))?;
     let recorder = Recorder::new(sc, csv).context("starting the recorder")?;
+    let recorder = match cfg.series {
+        true => recorder,
+        false => recorder.without_series(),
+    };
     let plant = Plant::new(sc);
     let mcap = sink::open_mcap(cfg);
     let recorder = match cfg.mode {
@@ -484,11 +488,7 @@ fn shut_down(
     let fault_reports = faults.log.finish();
     let mcap_error = mcap.finish(&faults.notes, &fault_reports);
     let dropped_reports = events.dropped();
-    if dropped_reports > 0 {
-        tracing::warn!(
-            "{dropped_reports} progress/status reports dropped (the orchestrator was not reading)"
-        );
-    }
+    events.log_skipped("progress/status");
     events.send(&Event::Progress {
         tick: ticks_done,
         total,

@@ -691,3 +691,37 @@ fn a_swarm_whose_agents_are_all_dead_settles_nothing() {
     assert_eq!(m.observer.settle_time_s, None);
     assert_eq!(m.disturbance_observer.settle_time_s, None);
 }
+
+/// Without the figures' series, every row and every other metric is the
+/// same; only the series is empty.
+#[test]
+fn a_recorder_without_series_records_the_same_rows_and_metrics() {
+    let sc = tiny(2, &[([0.0, 0.0, 0.0], 1.0)], 1, 10.0);
+    let plant = Plant::new(&sc);
+    let (mut with, mut without) = (Vec::new(), Vec::new());
+    let mut a = Recorder::new(&sc, &mut with).expect("recorder");
+    let mut b = Recorder::new(&sc, &mut without)
+        .expect("recorder")
+        .without_series();
+    for k in 0..20u64 {
+        let x = 3.0 - 0.1 * k as f64;
+        let w = world(&sc, k, &[[x, 0.0, 0.0], [0.0, x, 1.0]]);
+        let r = [
+            Some(report([0.1, 0.0, 0.0], QpStatus::Skipped, 0.0)),
+            Some(report([0.0, 0.2, 0.0], QpStatus::Solved, 4.0)),
+        ];
+        a.record(&w, &plant, &r).expect("record");
+        b.record(&w, &plant, &r).expect("record");
+    }
+    let mut ma = a.finish().expect("finish");
+    let mb = b.finish().expect("finish");
+    assert_eq!(with, without, "the same rows");
+    assert!(ma.series.t.len() >= 2, "the series is kept by default");
+    assert!(mb.series.t.is_empty() && mb.series.p.is_empty());
+    ma.series = mb.series.clone();
+    assert_eq!(
+        serde_json::to_value(&ma).expect("json"),
+        serde_json::to_value(&mb).expect("json"),
+        "the same metrics"
+    );
+}
