@@ -4,8 +4,8 @@
 //! liveness of the orchestrator and of peers.
 //!
 //! A child stops when any of these happens:
-//! - SIGTERM or SIGINT (the orchestrator also arranges `PR_SET_PDEATHSIG =
-//!   SIGTERM`, so its death delivers one),
+//! - SIGTERM or SIGINT (a child sets `PR_SET_PDEATHSIG = SIGTERM` first
+//!   thing, so the death of the process that started it delivers one),
 //! - a line `stop` on stdin, or end of file on stdin (the orchestrator's end
 //!   of the pipe closed: it is gone),
 //! - the orchestrator (or, for agents, the plant) is no longer alive
@@ -104,6 +104,20 @@ pub use crate::outbox::EventWriter;
 /// watcher thread on the rest of stdin, and optional CPU pinning. The
 /// process log ([`crate::log`]) is ready from the first line.
 pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
+    // SIGTERM when the thread that started this process dies, even by
+    // SIGKILL: set here, not between fork and exec, so that the starter can
+    // use posix_spawn. Whether it died before this took effect is checked
+    // once the launch configuration names it (below).
+    // SAFETY: prctl with plain integers.
+    unsafe {
+        libc::prctl(
+            libc::PR_SET_PDEATHSIG,
+            libc::SIGTERM as libc::c_ulong,
+            0,
+            0,
+            0,
+        );
+    }
     crate::log::init();
     // SAFETY: installing a handler that only stores to an atomic is
     // async-signal-safe; the fd juggling happens before any other thread exists.
@@ -124,6 +138,14 @@ pub fn start() -> Result<(LaunchConfig, EventWriter), IpcError> {
     let mut lock = stdin.lock();
     let cfg = LaunchConfig::read_from(&mut lock)?;
     drop(lock);
+    // SAFETY: getppid has no preconditions.
+    let parent = unsafe { libc::getppid() } as u32;
+    if cfg.orchestrator_pid != 0 && parent != cfg.orchestrator_pid {
+        return Err(IpcError::Launch(format!(
+            "started by process {} which is gone (now a child of {parent})",
+            cfg.orchestrator_pid
+        )));
+    }
     let who = match cfg.role {
         ipc_types::Role::Plant => "plant".to_string(),
         ipc_types::Role::Agent(i) => ipc_types::agent_node_name(i as usize),

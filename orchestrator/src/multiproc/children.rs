@@ -3,7 +3,8 @@
 //! Every child:
 //! - runs in its own process group (a terminal's Ctrl-C reaches only the
 //!   orchestrator, which then shuts the run down in order);
-//! - gets `PR_SET_PDEATHSIG = SIGTERM`, so it is told to stop when the
+//! - sets `PR_SET_PDEATHSIG = SIGTERM` for itself as it starts
+//!   ([`runtime::child::start`]), so it is told to stop when the
 //!   orchestrator dies, even by SIGKILL (it also watches its stdin for EOF
 //!   and its parent pid);
 //! - receives its launch configuration on stdin (which then stays open for
@@ -92,30 +93,16 @@ impl ChildProc {
         let log = log_dir.join(format!("{name}.log"));
         let log_file =
             swarm::outfile::create(&log).with_context(|| format!("creating {}", log.display()))?;
-        let parent = std::process::id();
         let mut cmd = Command::new(exe);
         cmd.stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::from(log_file))
-            .env("RUST_BACKTRACE", "1");
-        // SAFETY: only async-signal-safe calls between fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                libc::setpgid(0, 0);
-                libc::prctl(
-                    libc::PR_SET_PDEATHSIG,
-                    libc::SIGTERM as libc::c_ulong,
-                    0,
-                    0,
-                    0,
-                );
-                // The parent may have died before prctl took effect.
-                if libc::getppid() as u32 != parent {
-                    libc::_exit(111);
-                }
-                Ok(())
-            });
-        }
+            .env("RUST_BACKTRACE", "1")
+            // Nothing runs between fork and exec, so std starts the child
+            // with posix_spawn (no copy of this process's address space:
+            // 64 agents start faster); the child arranges its own
+            // PR_SET_PDEATHSIG ([`runtime::child::start`]).
+            .process_group(0);
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {name} ({})", exe.display()))?;
