@@ -361,6 +361,15 @@ fn the_control_socket_has_limits() {
     );
 }
 
+/// The run ends with exit status 1 (a file not written), its output
+/// saying `says`; its summary.
+fn ends_with_output_error(o: &mut Orch, says: &str) -> Value {
+    let st = o.wait(RUN_TIMEOUT);
+    assert_eq!(st.code(), Some(1), "{}", o.output());
+    assert!(o.output().contains(says), "{}", o.output());
+    o.summary()
+}
+
 #[test]
 fn a_file_that_cannot_be_written_is_named_and_the_summary_still_written() {
     let _g = serial();
@@ -382,14 +391,7 @@ fn a_file_that_cannot_be_written_is_named_and_the_summary_still_written() {
         o.output()
     );
     std::fs::write(out.join(".connections.json.tmp"), "taken").expect("block it");
-    let st = o.wait(RUN_TIMEOUT);
-    assert_eq!(st.code(), Some(1), "{}", o.output());
-    assert!(
-        o.output().contains(".connections.json.tmp exists already"),
-        "{}",
-        o.output()
-    );
-    let s = o.summary();
+    let s = ends_with_output_error(&mut o, ".connections.json.tmp exists already");
     assert_eq!(s["ticks"]["count"], 4000, "{s}");
     assert!(
         s["output_errors"][0]
@@ -421,14 +423,7 @@ fn a_full_disk_stops_the_trajectory_not_the_run() {
         Some(ProcessSetting::FileSizeLimit(limit)),
     );
     o.expect_children(4);
-    let st = o.wait(RUN_TIMEOUT);
-    assert_eq!(st.code(), Some(1), "{}", o.output());
-    assert!(
-        o.output().contains("trajectory.csv: File too large"),
-        "{}",
-        o.output()
-    );
-    let s = o.summary();
+    let s = ends_with_output_error(&mut o, "trajectory.csv: File too large");
     assert_eq!(s["ticks"]["count"], 100_000, "every tick was run: {s}");
     assert_eq!(s["ending"], "completed", "{s}");
     let from = s["trajectory_stopped"]["from_tick"]
