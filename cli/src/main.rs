@@ -581,10 +581,8 @@ fn up_in_process<'a>(
     let mut extra = serde_json::Map::new();
     extra.insert("faults".into(), serde_json::to_value(&o.faults)?);
     extra.insert("events".into(), serde_json::to_value(&o.events)?);
-    let output_errors: Vec<String> = mcap_error
-        .map(|e| format!("run.mcap: {e}"))
-        .into_iter()
-        .collect();
+    // The error names the file (its path).
+    let output_errors: Vec<String> = mcap_error.into_iter().collect();
     extra.insert("output_errors".into(), serde_json::json!(output_errors));
     extra.insert(
         "rejected_commands".into(),

@@ -18,23 +18,15 @@ pub fn in_process(
     progress: impl FnMut(u64, u64),
     stop: &AtomicBool,
 ) -> Result<(InProcessOutcome, Option<String>), InProcessError> {
-    let (mut mcap, mut mcap_error) = match scenario.output.mcap {
-        true => match recording::Mcap::start(out_dir, scenario, || {}) {
-            Ok(m) => (Some(m), None),
-            Err(e) => (None, Some(e.to_string())),
-        },
-        false => (None, None),
-    };
+    let mut mcap = recording::McapOutput::start(out_dir, scenario, || {});
     let o = inprocess::run_with(
         scenario,
         out_dir,
         progress,
         stop,
-        mcap.as_mut().map(|m| m as &mut dyn Tap),
+        mcap.mcap().map(|m| m as &mut dyn Tap),
     )?;
-    if let Some(m) = mcap {
-        mcap_error = m.finish(&o.faults).err().map(|e| e.to_string());
-    }
+    let mcap_error = mcap.finish(&o.faults);
     Ok((o, mcap_error))
 }
 

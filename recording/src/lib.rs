@@ -166,6 +166,59 @@ impl Mcap {
     }
 }
 
+/// `run.mcap` as one of a run's outputs: the file being written, or why it
+/// is not (neither: the scenario does not ask for it). The plant and the
+/// in-process runner both keep their `run.mcap` in one; a file that cannot
+/// be written costs only itself.
+pub struct McapOutput {
+    mcap: Option<Mcap>,
+    error: Option<String>,
+}
+
+impl McapOutput {
+    /// [`Mcap::start`] when the scenario's `[output] mcap` is on.
+    pub fn start(
+        dir: &Path,
+        scenario: &Scenario,
+        on_thread_start: impl FnOnce() + Send + 'static,
+    ) -> Self {
+        if !scenario.output.mcap {
+            return McapOutput {
+                mcap: None,
+                error: None,
+            };
+        }
+        match Mcap::start(dir, scenario, on_thread_start) {
+            Ok(m) => McapOutput {
+                mcap: Some(m),
+                error: None,
+            },
+            Err(e) => McapOutput {
+                mcap: None,
+                error: Some(e.to_string()),
+            },
+        }
+    }
+
+    /// The file being written, if it is.
+    pub fn mcap(&mut self) -> Option<&mut Mcap> {
+        self.mcap.as_mut()
+    }
+
+    /// Why the file could not be started, if it could not.
+    pub fn start_error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
+
+    /// Finish the file ([`Mcap::finish`]); `Some`: why it is not written.
+    pub fn finish(self, faults: &[FaultReport]) -> Option<String> {
+        match self.mcap {
+            Some(m) => m.finish(faults).err().map(|e| e.to_string()),
+            None => self.error,
+        }
+    }
+}
+
 impl Tap for Mcap {
     fn wants_estimates(&self, tick: u64) -> bool {
         self.records(tick)

@@ -619,10 +619,8 @@ impl Supervisor<'_> {
             run: run_ids.clone(),
             swept_stale_runs: Vec::new(),
             leftovers: Vec::new(),
-            output_errors: d
-                .and_then(|d| d.mcap_error.as_ref())
-                .map(|e| vec![format!("run.mcap: {e}")])
-                .unwrap_or_default(),
+            // The error names the file (its path).
+            output_errors: d.and_then(|d| d.mcap_error.clone()).into_iter().collect(),
             faults: super::intrusion::with_intrusions(
                 d.map_or(col.faults, |d| d.faults.clone()),
                 d.map(|d| d.intrusions.as_slice()).unwrap_or_default(),

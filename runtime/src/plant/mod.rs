@@ -486,7 +486,7 @@ fn shut_down(
         (None, None) => "completed",
     };
     let fault_reports = faults.log.finish();
-    let mcap_error = mcap.finish(&faults.notes, &fault_reports);
+    let mcap_error = sink::finish_mcap(mcap, &faults.notes, &fault_reports);
     let dropped_reports = events.dropped();
     events.log_skipped("progress/status");
     events.send(&Event::Progress {

@@ -7,7 +7,7 @@ use std::sync::mpsc::{sync_channel, SyncSender};
 use anyhow::{bail, Context, Result};
 use dynamics::Plant;
 use ipc_types::RunNote;
-use recording::Mcap;
+use recording::McapOutput;
 use state::{World, V3};
 use swarm::failsafe::Applied;
 use swarm::faultlog::FaultReport;
@@ -39,14 +39,7 @@ enum Csv {
 /// the writer thread's queue; [`recording::Mcap`]).
 pub(super) struct RecordSink {
     csv: Csv,
-    mcap: McapSink,
-}
-
-/// `run.mcap`, or why it is not written (the scenario may not ask for it:
-/// neither).
-pub(super) struct McapSink {
-    mcap: Option<Mcap>,
-    error: Option<String>,
+    mcap: McapOutput,
 }
 
 /// Back to normal scheduling (the plant thread may be SCHED_FIFO / SCHED_RR).
@@ -62,32 +55,19 @@ fn leave_realtime(policy: libc::c_int) {
 /// runs only on CPU time no tick needs (its queue holds ~400 000 ticks at
 /// the default decimation; the file is finished after the loop). A file
 /// that cannot be created is reported and the run goes on without it.
-pub(super) fn open_mcap(cfg: &ipc_types::LaunchConfig) -> McapSink {
-    let sc = &cfg.scenario;
-    if !sc.output.mcap {
-        return McapSink {
-            mcap: None,
-            error: None,
-        };
+pub(super) fn open_mcap(cfg: &ipc_types::LaunchConfig) -> McapOutput {
+    let out = McapOutput::start(&cfg.out_dir, &cfg.scenario, || {
+        leave_realtime(libc::SCHED_IDLE)
+    });
+    if let Some(e) = out.start_error() {
+        tracing::warn!("run.mcap not written: {e}");
     }
-    match Mcap::start(&cfg.out_dir, sc, || leave_realtime(libc::SCHED_IDLE)) {
-        Ok(m) => McapSink {
-            mcap: Some(m),
-            error: None,
-        },
-        Err(e) => {
-            tracing::warn!("run.mcap not written: {e}");
-            McapSink {
-                mcap: None,
-                error: Some(e.to_string()),
-            }
-        }
-    }
+    out
 }
 
 impl RecordSink {
     /// `trajectory.csv` written on the plant's thread.
-    pub(super) fn inline(rec: Recorder<File>, mcap: McapSink) -> Self {
+    pub(super) fn inline(rec: Recorder<File>, mcap: McapOutput) -> Self {
         RecordSink {
             csv: Csv::Inline(Box::new(rec)),
             mcap,
@@ -97,7 +77,7 @@ impl RecordSink {
     /// `trajectory.csv` written on a recorder thread. `plant` is a copy of
     /// the initial plant: the recorder only uses it for the true
     /// disturbance Θ_i(t), a function of the scenario and t.
-    pub(super) fn thread(mut rec: Recorder<File>, plant: Plant, mcap: McapSink) -> Result<Self> {
+    pub(super) fn thread(mut rec: Recorder<File>, plant: Plant, mcap: McapOutput) -> Result<Self> {
         let (tx, rx) = sync_channel::<Tick>(1 << 16);
         let handle = std::thread::Builder::new()
             .name("recorder".into())
@@ -120,7 +100,7 @@ impl RecordSink {
     }
 
     pub(super) fn record(&mut self, world: &World, plant: &Plant, t: &Applied) -> Result<()> {
-        if let Some(m) = &mut self.mcap.mcap {
+        if let Some(m) = self.mcap.mcap() {
             // The plant does not see the agents' inboxes: no estimates.
             m.tick(world, t, None);
         }
@@ -147,9 +127,9 @@ impl RecordSink {
         }
     }
 
-    /// Finish `trajectory.csv`; `run.mcap` is finished by
-    /// [`McapSink::finish`] once the fault reports exist.
-    pub(super) fn finish(self) -> Result<(RunMetrics, McapSink)> {
+    /// Finish `trajectory.csv`; `run.mcap` is finished by [`finish_mcap`]
+    /// once the fault reports exist.
+    pub(super) fn finish(self) -> Result<(RunMetrics, McapOutput)> {
         let metrics = match self.csv {
             Csv::Inline(r) => r.finish().context("finishing trajectory.csv")?,
             Csv::Thread { mut tx, handle } => {
@@ -163,19 +143,19 @@ impl RecordSink {
     }
 }
 
-impl McapSink {
-    /// The plant's run-log lines and the fault reports into `run.mcap`,
-    /// then close it. `Some`: why it is not written (the run's other
-    /// results stand).
-    pub(super) fn finish(self, notes: &[RunNote], faults: &[FaultReport]) -> Option<String> {
-        let Some(mut m) = self.mcap else {
-            return self.error;
-        };
+/// The plant's run-log lines and the fault reports into `run.mcap`, then
+/// close it. `Some`: why it is not written (the run's other results stand).
+pub(super) fn finish_mcap(
+    mut mcap: McapOutput,
+    notes: &[RunNote],
+    faults: &[FaultReport],
+) -> Option<String> {
+    if let Some(m) = mcap.mcap() {
         for n in notes {
             m.note(n.tick, &n.text);
         }
-        let e = m.finish(faults).err()?;
-        tracing::warn!("run.mcap: {e}");
-        Some(e.to_string())
     }
+    let e = mcap.finish(faults)?;
+    tracing::warn!("run.mcap: {e}");
+    Some(e)
 }
