@@ -379,7 +379,10 @@ fn a_file_that_cannot_be_written_is_named_and_the_summary_still_written() {
         &paper(),
         &out,
         &d.path().join("blocked.log"),
-        &["--duration", "4", "--no-mcap"],
+        // Realtime: the run lasts its 4 s of wall time, so the final
+        // connections.json is written seconds after the first (a lockstep
+        // run can end before this test has seen the first).
+        &["--mode", "realtime", "--duration", "4", "--no-mcap"],
     );
     o.expect_children(4);
     // Once the first connections.json is in, its temporary file is taken:
