@@ -62,7 +62,7 @@ mod lines;
 mod metrics;
 
 use lines::WholeLines;
-pub use lines::{last_recorded_tick, CsvStopped, CutBack, FLUSH_BYTES, FLUSH_EVERY};
+pub use lines::{cut_torn_row, last_recorded_tick, CsvStopped, CutBack, FLUSH_BYTES, FLUSH_EVERY};
 
 pub use metrics::{
     PlotSeries, QpMetrics, RunMetrics, SafetyMetrics, SettleMetric, TrackingMetrics,

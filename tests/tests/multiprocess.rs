@@ -341,8 +341,10 @@ fn a_killed_orchestrator_takes_its_children_down_and_the_next_run_cleans_up() {
 }
 
 /// An agent killed from outside is a fault, not a failure: the run goes on
-/// with the failsafe flying that UAV and ends with exit status 0. (60 s of
-/// simulated time: a 20 s run can end within the 300 ms before the kill.)
+/// with the failsafe flying that UAV and ends with exit status 0. (150 s of
+/// simulated time, ~3 s of wall time here: the kill comes once tick 0 has
+/// started, which can be up to a second after it, and a 60 s run took
+/// ~1.3 s.)
 #[test]
 fn a_crashed_agent_is_a_fault_not_a_run_failure() {
     let _g = serial();
@@ -350,7 +352,7 @@ fn a_crashed_agent_is_a_fault_not_a_run_failure() {
     let mut o = Orch::up(
         &paper(),
         &d.path().join("run"),
-        &["--mode", "lockstep", "--duration", "60"],
+        &["--mode", "lockstep", "--duration", "150"],
     );
     o.expect_children(4);
     // Tick 0 has started once connections.json exists (a fixed sleep raced
@@ -378,7 +380,7 @@ fn a_crashed_agent_is_a_fault_not_a_run_failure() {
     );
     let s = o.summary();
     assert_eq!(s["ending"], "completed", "{s}");
-    assert_eq!(s["ticks"]["count"], 60_000);
+    assert_eq!(s["ticks"]["count"], 150_000);
     let (plant, agents) = pids(&s);
     let idx = agents
         .iter()

@@ -8,7 +8,7 @@ mod common;
 use std::time::Duration;
 
 use common::{
-    children_of, comm, edited_scenario, exit_code, paper, repo, serial, wait_until, Orch,
+    children_of, comm, edited_scenario, exit_code, paper, repo, serial, stopped, wait_until, Orch,
 };
 
 fn tmp() -> tempfile::TempDir {
@@ -74,7 +74,8 @@ fn rows_so_far(o: &Orch) -> usize {
 /// SIGKILL of the plant ~2 s into a realtime run (follower 2 killed by the
 /// scenario at 0.5 s): `trajectory.csv` holds whole rows up to about a
 /// second before the kill (it is flushed at least once a second, in whole
-/// lines), and `summary.json` says the plant died, with the ticks that were
+/// lines; a row the kill tore is cut off once the plant is reaped), and
+/// `summary.json` says the plant died, with the ticks that were
 /// done and the fault it had reported; the exit status says the plant
 /// failed.
 #[test]
@@ -102,12 +103,36 @@ fn a_killed_plant_leaves_whole_rows_and_a_summary_of_what_was_known() {
         o.output()
     );
     std::thread::sleep(Duration::from_secs(2));
+    // A SIGKILL can cut a write short in the middle of a row: stop the
+    // plant (its writes done), tear the file's end as such a kill does,
+    // then kill it.
+    let _resume = Resume(plant);
     // SAFETY: kill(2) on the plant this test's orchestrator started.
+    unsafe {
+        libc::kill(plant as libc::pid_t, libc::SIGSTOP);
+    }
+    assert!(
+        wait_until(Duration::from_secs(10), || stopped(plant)),
+        "the plant did not stop"
+    );
+    let torn = "2121,2.121000,1,38.2";
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(o.out.join("trajectory.csv"))
+        .and_then(|mut f| std::io::Write::write_all(&mut f, torn.as_bytes()))
+        .expect("tearing the last row");
+    // SAFETY: as above.
     unsafe {
         libc::kill(plant as libc::pid_t, libc::SIGKILL);
     }
     let st = o.wait(Duration::from_secs(30));
     assert_eq!(exit_code(&st), Some(3), "exit status {st}:\n{}", o.output());
+    assert!(
+        o.output()
+            .contains(&format!("torn last row ({} bytes) was cut off", torn.len())),
+        "{}",
+        o.output()
+    );
 
     let rows = whole_rows(&o.trajectory());
     let (first, last) = (rows[0], rows[rows.len() - 1]);

@@ -640,9 +640,22 @@ impl Supervisor<'_> {
 }
 
 /// Ticks done by a plant that died: the newest of its last reported tick
-/// and the last row of `trajectory.csv` in `out_dir`.
+/// and the last row of `trajectory.csv` in `out_dir`, once a row its death
+/// tore is cut off (the plant is reaped: nothing writes the file any more).
 fn ticks_known(reported: u64, out_dir: &Path) -> u64 {
     let csv = out_dir.join("trajectory.csv");
+    match swarm::record::cut_torn_row(&csv) {
+        Ok(0) => {}
+        Ok(n) => eprintln!(
+            "note: {}: the plant died while writing it; its torn last row ({n} bytes) was cut off",
+            csv.display()
+        ),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => eprintln!(
+            "warning: {}: a torn last row could not be cut off: {e}",
+            csv.display()
+        ),
+    }
     let recorded = swarm::record::last_recorded_tick(&csv)
         .ok()
         .flatten()

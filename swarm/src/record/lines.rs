@@ -165,28 +165,75 @@ impl<W: Write + CutBack> WholeLines<W> {
     }
 }
 
+/// The end of a `trajectory.csv`: its length and its last bytes.
+struct Tail {
+    file: std::fs::File,
+    len: u64,
+    /// Offset of `bytes` in the file.
+    from: u64,
+    bytes: Vec<u8>,
+}
+
+impl Tail {
+    /// A row is ~200 bytes; the last 64 KiB hold many.
+    fn read(path: &std::path::Path, write: bool) -> std::io::Result<Tail> {
+        use std::io::{Read, Seek, SeekFrom};
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(write)
+            .open(path)?;
+        let len = file.metadata()?.len();
+        let from = len.saturating_sub(64 << 10);
+        file.seek(SeekFrom::Start(from))?;
+        let mut bytes = Vec::new();
+        file.read_to_end(&mut bytes)?;
+        Ok(Tail {
+            file,
+            len,
+            from,
+            bytes,
+        })
+    }
+
+    /// Bytes of `bytes` up to and with its last newline (None: no newline).
+    fn whole(&self) -> Option<usize> {
+        self.bytes.iter().rposition(|&b| b == b'\n').map(|i| i + 1)
+    }
+}
+
 /// The tick of the last whole row of the `trajectory.csv` at `path`
 /// (None: no row yet), read from the file's end: what a run that lost its
 /// plant knows it recorded.
 pub fn last_recorded_tick(path: &std::path::Path) -> std::io::Result<Option<u64>> {
-    use std::io::{Read, Seek, SeekFrom};
-    let mut f = std::fs::File::open(path)?;
-    let len = f.metadata()?.len();
-    // A row is ~200 bytes; 64 KiB holds many.
-    let from = len.saturating_sub(64 << 10);
-    f.seek(SeekFrom::Start(from))?;
-    let mut tail = Vec::new();
-    f.read_to_end(&mut tail)?;
-    let Some(end) = tail.iter().rposition(|&b| b == b'\n') else {
+    let tail = Tail::read(path, false)?;
+    let Some(end) = tail.whole() else {
         return Ok(None);
     };
-    let whole = &tail[..end];
+    let whole = &tail.bytes[..end - 1];
     let line = match whole.iter().rposition(|&b| b == b'\n') {
         Some(i) => &whole[i + 1..],
         None => whole,
     };
     let first = line.split(|&b| b == b',').next().unwrap_or_default();
     Ok(std::str::from_utf8(first).ok().and_then(|t| t.parse().ok()))
+}
+
+/// Once the process that wrote the `trajectory.csv` at `path` is gone:
+/// cut off a torn last row, so the file holds whole lines only. Rows are
+/// handed to the file in whole lines, but a write that a SIGKILL
+/// interrupts is cut short wherever the kernel was copying (Linux checks
+/// for a fatal signal between pages). Returns the bytes cut (0: the file
+/// was whole; a file without a newline in its last 64 KiB is left alone).
+pub fn cut_torn_row(path: &std::path::Path) -> std::io::Result<u64> {
+    let tail = Tail::read(path, true)?;
+    let Some(end) = tail.whole() else {
+        return Ok(0);
+    };
+    let whole = tail.from + end as u64;
+    if whole < tail.len {
+        tail.file.set_len(whole)?;
+    }
+    Ok(tail.len - whole)
 }
 
 #[cfg(test)]
@@ -210,6 +257,13 @@ mod tests {
             Some(10),
             "a torn row is skipped"
         );
+        assert_eq!(cut_torn_row(&p).expect("cut"), 6, "the torn row is cut");
+        assert_eq!(
+            std::fs::read_to_string(&p).expect("read"),
+            "tick,t,agent\n10,0.01,1\n10,0.01,2\n"
+        );
+        assert_eq!(cut_torn_row(&p).expect("cut"), 0, "a whole file stays");
+        assert_eq!(last_recorded_tick(&p).expect("read"), Some(10));
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -78,6 +78,21 @@ fn stat_field(pid: u32, idx_after_comm: usize) -> Option<String> {
         .map(str::to_string)
 }
 
+/// Has every thread of `pid` stopped (SIGSTOP taken: none is inside a
+/// system call any more)?
+pub fn stopped(pid: u32) -> bool {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return false;
+    };
+    tasks.flatten().all(|t| {
+        std::fs::read_to_string(t.path().join("stat")).is_ok_and(|s| {
+            s.rfind(')')
+                .and_then(|i| s[i + 1..].split_whitespace().next().map(str::to_string))
+                .is_some_and(|st| st == "T" || st == "t")
+        })
+    })
+}
+
 pub fn ppid(pid: u32) -> Option<u32> {
     stat_field(pid, 1)?.parse().ok()
 }
