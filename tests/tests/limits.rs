@@ -469,3 +469,70 @@ fn a_full_disk_stops_the_trajectory_not_the_run() {
     all.push(plant);
     o.assert_clean(&all);
 }
+
+/// Busy processes beside a run (as a build would be): `sh` loops, three a
+/// CPU, killed and reaped on drop.
+struct Busy(Vec<std::process::Child>);
+
+impl Busy {
+    fn start() -> Busy {
+        let n = 3 * std::thread::available_parallelism().map_or(2, |n| n.get());
+        Busy(
+            (0..n)
+                .map(|_| {
+                    Command::new("sh")
+                        .args(["-c", "while :; do :; done"])
+                        .spawn()
+                        .expect("starting a busy loop")
+                })
+                .collect(),
+        )
+    }
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A run on a machine with other work ends when its loop does: the
+/// plant's end (`run.mcap` finished by its writer thread, which ran below
+/// every tick) is not left to the CPU time the other work leaves. Before,
+/// that thread ran at SCHED_IDLE and a 1 s loop ended 38–50 s later.
+#[test]
+fn a_busy_machine_does_not_hold_the_end_of_a_run() {
+    let _g = serial();
+    let d = tmp();
+    let busy = Busy::start();
+    let mut o = up_out(
+        &paper(),
+        &d.path().join("busy"),
+        &d.path().join("busy.log"),
+        &["--mode", "lockstep", "--duration", "30"],
+    );
+    let s = finish(&mut o);
+    drop(busy);
+    assert_eq!(s["ticks"]["count"], 30_000, "{s}");
+    assert!(
+        s["output_errors"].as_array().is_some_and(Vec::is_empty),
+        "{}",
+        s["output_errors"]
+    );
+    let wall = s["wall_s"].as_f64().expect("wall_s");
+    let ends = wall
+        - s["loop_wall_s"].as_f64().expect("loop_wall_s")
+        - s["setup_ms"].as_f64().expect("setup_ms") / 1000.0;
+    assert!(
+        ends < 10.0,
+        "the run ended {ends:.1} s after its loop (wall {wall:.1} s)"
+    );
+    assert!(
+        o.out.join("run.mcap").is_file(),
+        "no run.mcap in {}",
+        o.out.display()
+    );
+}

@@ -42,23 +42,45 @@ pub(super) struct RecordSink {
     mcap: McapOutput,
 }
 
-/// Back to normal scheduling (the plant thread may be SCHED_FIFO / SCHED_RR).
+/// Set the scheduling policy of `thread` (priority 0: `SCHED_OTHER`,
+/// `SCHED_BATCH`, `SCHED_IDLE`). Whether it took: leaving `SCHED_IDLE`
+/// needs `CAP_SYS_NICE` (or a permissive `RLIMIT_NICE`).
+fn set_policy(thread: libc::pthread_t, policy: libc::c_int) -> bool {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `thread` is a live thread of this process; `param` is valid.
+    unsafe { libc::pthread_setschedparam(thread, policy, &param) == 0 }
+}
+
+/// Leave a realtime policy the plant's thread may have, on the calling thread.
 fn leave_realtime(policy: libc::c_int) {
-    // SAFETY: sched_setscheduler on the calling thread.
-    unsafe {
-        let param = libc::sched_param { sched_priority: 0 };
-        libc::sched_setscheduler(0, policy, &param);
+    // SAFETY: pthread_self has no preconditions.
+    set_policy(unsafe { libc::pthread_self() }, policy);
+}
+
+/// The policy of `run.mcap`'s writer thread, below every tick. Under a
+/// realtime plant (SCHED_FIFO / SCHED_RR: every process of the loop is
+/// then above any normal thread) it is `SCHED_OTHER`; only a plant at a
+/// normal policy (`--rt-priority off`, or not permitted) puts it at
+/// `SCHED_IDLE`, where it runs on CPU time no tick needs. Not `SCHED_IDLE`
+/// when it need not be: that thread gets next to no CPU while any other
+/// work runs on the machine (a build beside the run), and the plant's end
+/// waits for it (measured: a 100 s lockstep paper run beside six busy
+/// processes had not ended after 120 s).
+fn mcap_writer_policy() -> libc::c_int {
+    // SAFETY: sched_getscheduler on the calling thread.
+    match unsafe { libc::sched_getscheduler(0) } {
+        libc::SCHED_FIFO | libc::SCHED_RR => libc::SCHED_OTHER,
+        _ => libc::SCHED_IDLE,
     }
 }
 
-/// `run.mcap` in the output directory, its writer thread at SCHED_IDLE: it
-/// runs only on CPU time no tick needs (its queue holds ~400 000 ticks at
-/// the default decimation; the file is finished after the loop). A file
-/// that cannot be created is reported and the run goes on without it.
+/// `run.mcap` in the output directory, its writer thread at
+/// [`mcap_writer_policy`] (its queue holds ~400 000 ticks at the default
+/// decimation; the file is finished after the loop). A file that cannot be
+/// created is reported and the run goes on without it.
 pub(super) fn open_mcap(cfg: &ipc_types::LaunchConfig) -> McapOutput {
-    let out = McapOutput::start(&cfg.out_dir, &cfg.scenario, || {
-        leave_realtime(libc::SCHED_IDLE)
-    });
+    let policy = mcap_writer_policy();
+    let out = McapOutput::start(&cfg.out_dir, &cfg.scenario, move || leave_realtime(policy));
     if let Some(e) = out.start_error() {
         tracing::warn!("run.mcap not written: {e}");
     }
@@ -153,6 +175,11 @@ pub(super) fn finish_mcap(
     if let Some(m) = mcap.mcap() {
         for n in notes {
             m.note(n.tick, &n.text);
+        }
+        // The loop is over: what is left of the file is the plant's own
+        // end, at a normal policy (from SCHED_IDLE only where permitted).
+        if let Some(t) = m.writer_thread() {
+            set_policy(t, libc::SCHED_OTHER);
         }
     }
     let e = mcap.finish(faults)?;
