@@ -299,13 +299,8 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
     let swept = ipc_types::root::sweep_dead_runs(&base).context("removing what dead runs left")?;
     let exe = std::env::current_exe().context("locating the orchestrator executable")?;
     let interrupted = Arc::new(AtomicBool::new(false));
-    let mut sig_ids = Vec::new();
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        sig_ids.push(
-            signal_hook::flag::register(sig, Arc::clone(&interrupted))
-                .context("installing a signal handler")?,
-        );
-    }
+    let signals = orchestrator::signals::StopSignals::register(&interrupted)
+        .context("installing the signal handlers")?;
     let started = Instant::now();
     let mut agents = opts.agents.clone();
     agents.sort_unstable();
@@ -378,9 +373,7 @@ pub fn run_with(opts: &BenchOptions, x: &BenchExtras) -> Result<String> {
         }
         Ok(())
     })();
-    for id in sig_ids {
-        signal_hook::low_level::unregister(id);
-    }
+    drop(signals);
     result?;
     let results: Vec<BenchResult> = runs.into_iter().filter_map(median_run).collect();
     let doc = report::Document::new(

@@ -12,7 +12,7 @@ Exit status:
        belonging to another run, or a symbolic link)
   3    the plant process failed
   4    the simulation diverged (a non-finite state; summary.json `diverged`)
-  130  interrupted (Ctrl-C / SIGTERM; partial results are written)";
+  130  interrupted (Ctrl-C / SIGTERM / SIGHUP; partial results are written)";
 
 /// After the top-level help.
 pub const TOP: &str = "\

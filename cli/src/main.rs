@@ -457,12 +457,13 @@ pub(crate) fn set_duration(s: &mut Scenario, duration: Option<f64>) -> Result<()
     Ok(())
 }
 
-/// A flag that SIGINT and SIGTERM set.
+/// A flag that SIGINT, SIGTERM and SIGHUP set
+/// ([`orchestrator::signals`]), for the life of the command.
 pub(crate) fn stop_on_signals() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
-    }
+    orchestrator::signals::StopSignals::register(&stop)
+        .context("installing the signal handlers")?
+        .keep();
     Ok(stop)
 }
 

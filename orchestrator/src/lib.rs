@@ -11,3 +11,4 @@ pub mod multiproc;
 pub mod recorded;
 pub mod report;
 pub mod rundir;
+pub mod signals;

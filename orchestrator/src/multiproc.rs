@@ -488,15 +488,10 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
         eprintln!("warning: `orchestrator list` will not show this run: {e:#}");
     }
 
-    // Signals: SIGINT/SIGTERM set a flag; the run then shuts down in order.
+    // Signals set a flag; the run then shuts down in order.
     let interrupted = Arc::new(AtomicBool::new(false));
-    let mut sig_ids = Vec::new();
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        sig_ids.push(
-            signal_hook::flag::register(sig, Arc::clone(&interrupted))
-                .context("installing a signal handler")?,
-        );
-    }
+    let signals = crate::signals::StopSignals::register(&interrupted)
+        .context("installing the signal handlers")?;
     let result = supervise(
         scenario,
         &mut opts,
@@ -508,9 +503,7 @@ pub fn run(scenario: &Scenario, mut opts: MultiOptions) -> Result<MultiOutcome> 
         &interrupted,
         n,
     );
-    for id in sig_ids {
-        signal_hook::low_level::unregister(id);
-    }
+    drop(signals);
     // Whatever happened: every child is reaped by now (ChildProc's Drop kills
     // stragglers); remove the run's files, then let go of its lock.
     drop(root);

@@ -8,7 +8,8 @@ mod common;
 use std::time::Duration;
 
 use common::{
-    children_of, comm, edited_scenario, exit_code, paper, repo, serial, stopped, wait_until, Orch,
+    children_of, comm, edited_scenario, exit_code, paper, pids, repo, serial, stopped, wait_until,
+    Orch, ProcessSetting,
 };
 
 fn tmp() -> tempfile::TempDir {
@@ -225,4 +226,42 @@ fn a_stopped_orchestrator_does_not_stall_the_realtime_plant() {
     let mut ps = agents;
     ps.push(plant);
     o.assert_clean(&ps);
+}
+
+/// The terminal going away (an ssh connection that drops: the terminal's
+/// ends closed, then SIGHUP) stops a realtime run in order, as Ctrl-C
+/// does: exit status 130, `summary.json` written (`"interrupted"`), the
+/// report that no terminal takes any more lost without a failure, nothing
+/// left behind. Before, SIGHUP ended the orchestrator at once: no
+/// summary, its control socket left in the run directory.
+#[test]
+fn a_hang_up_stops_the_run_in_order() {
+    let _g = serial();
+    let d = tmp();
+    let mut o = Orch::up_with(
+        &paper(),
+        &d.path().join("run"),
+        &["--mode", "realtime", "--duration", "30s", "--no-mcap"],
+        Some(ProcessSetting::Terminal),
+    );
+    o.expect_children(4);
+    assert!(
+        wait_until(Duration::from_secs(20), || rows_so_far(&o) > 0),
+        "no row in trajectory.csv"
+    );
+    o.hang_up();
+    let st = o.wait(Duration::from_secs(30));
+    assert_eq!(exit_code(&st), Some(130), "exit status {st}");
+    let s = o.summary();
+    assert_eq!(s["ending"], "interrupted", "{s}");
+    assert_eq!(s["complete"], false, "{s}");
+    let ticks = s["ticks"]["count"].as_u64().expect("ticks.count");
+    assert!(ticks > 0 && ticks < 30_000, "ticks {ticks}");
+    assert!(
+        !o.out.join("control.sock").exists(),
+        "the control socket left in the run directory"
+    );
+    let (plant, mut all) = pids(&s);
+    all.push(plant);
+    o.assert_clean(&all);
 }

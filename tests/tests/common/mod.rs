@@ -162,6 +162,9 @@ pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
 pub struct Orch {
     run: Started,
     pub out: PathBuf,
+    /// [`ProcessSetting::Terminal`]: the test's ends of its stdout and
+    /// stderr, until [`Orch::hang_up`].
+    terminal: Option<(std::process::ChildStdout, std::process::ChildStderr)>,
 }
 
 impl std::ops::Deref for Orch {
@@ -283,6 +286,9 @@ pub enum ProcessSetting {
     /// No file may grow past this many bytes (RLIMIT_FSIZE, SIGXFSZ
     /// ignored): a write past it fails as on a full disk.
     FileSizeLimit(u64),
+    /// Stdout and stderr are pipes the test holds, as a terminal, and no
+    /// `-q` ([`Orch::hang_up`] closes them; the log stays empty).
+    Terminal,
 }
 
 impl Orch {
@@ -340,17 +346,26 @@ impl Orch {
         let logf = File::create(log).expect("log file");
         let logf2 = logf.try_clone().expect("log file");
         let mut cmd = Command::new(&bin);
+        let terminal = matches!(setting, Some(ProcessSetting::Terminal));
         cmd.arg("up")
             .arg(scenario)
-            .args(["-q", "--no-figures"])
+            // On a terminal the report is printed there.
+            .args(if terminal {
+                &["--no-figures"][..]
+            } else {
+                &["-q", "--no-figures"]
+            })
             .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::from(logf))
-            .stderr(Stdio::from(logf2));
+            .stdin(Stdio::null());
+        if terminal {
+            cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+        } else {
+            cmd.stdout(Stdio::from(logf)).stderr(Stdio::from(logf2));
+        }
         if let Some(d) = cwd {
             cmd.current_dir(d);
         }
-        if let Some(setting) = setting {
+        if let Some(setting) = setting.filter(|s| !matches!(s, ProcessSetting::Terminal)) {
             // SAFETY: umask, setrlimit and signal are async-signal-safe.
             unsafe {
                 cmd.pre_exec(move || {
@@ -370,16 +385,27 @@ impl Orch {
                             // as on a full disk, instead of killing.
                             libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
                         }
+                        ProcessSetting::Terminal => {}
                     }
                     Ok(())
                 });
             }
         }
-        let child = cmd.spawn().expect("starting the orchestrator");
+        let mut child = cmd.spawn().expect("starting the orchestrator");
+        let terminal = child.stdout.take().zip(child.stderr.take());
         Orch {
             run: Started::new(child, log, "up"),
             out: out.to_path_buf(),
+            terminal,
         }
+    }
+
+    /// [`ProcessSetting::Terminal`]: the terminal goes away (its ends of
+    /// stdout and stderr closed: every later write there fails), then
+    /// SIGHUP, as when an ssh connection drops.
+    pub fn hang_up(&mut self) {
+        drop(self.terminal.take());
+        self.signal(libc::SIGHUP);
     }
 
     /// Wait until the plant and `n` agents are running (true) or timeout.
