@@ -141,13 +141,6 @@ impl Mcap {
         })
     }
 
-    /// The writer thread (e.g. to change its scheduling before
-    /// [`Mcap::finish`] waits for it); None once it is finished.
-    pub fn writer_thread(&self) -> Option<std::os::unix::thread::RawPthread> {
-        use std::os::unix::thread::JoinHandleExt;
-        self.handle.as_ref().map(|h| h.as_pthread_t())
-    }
-
     /// Is tick `k` a recorded tick?
     pub fn records(&self, k: u64) -> bool {
         k.is_multiple_of(self.decimation)

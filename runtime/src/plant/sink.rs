@@ -42,45 +42,32 @@ pub(super) struct RecordSink {
     mcap: McapOutput,
 }
 
-/// Set the scheduling policy of `thread` (priority 0: `SCHED_OTHER`,
-/// `SCHED_BATCH`, `SCHED_IDLE`). Whether it took: leaving `SCHED_IDLE`
-/// needs `CAP_SYS_NICE` (or a permissive `RLIMIT_NICE`).
-fn set_policy(thread: libc::pthread_t, policy: libc::c_int) -> bool {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: `thread` is a live thread of this process; `param` is valid.
-    unsafe { libc::pthread_setschedparam(thread, policy, &param) == 0 }
-}
-
-/// Leave a realtime policy the plant's thread may have, on the calling thread.
-fn leave_realtime(policy: libc::c_int) {
-    // SAFETY: pthread_self has no preconditions.
-    set_policy(unsafe { libc::pthread_self() }, policy);
-}
-
-/// The policy of `run.mcap`'s writer thread, below every tick. Under a
-/// realtime plant (SCHED_FIFO / SCHED_RR: every process of the loop is
-/// then above any normal thread) it is `SCHED_OTHER`; only a plant at a
-/// normal policy (`--rt-priority off`, or not permitted) puts it at
-/// `SCHED_IDLE`, where it runs on CPU time no tick needs. Not `SCHED_IDLE`
-/// when it need not be: that thread gets next to no CPU while any other
-/// work runs on the machine (a build beside the run), and the plant's end
-/// waits for it (measured: a 100 s lockstep paper run beside six busy
-/// processes had not ended after 120 s).
-fn mcap_writer_policy() -> libc::c_int {
-    // SAFETY: sched_getscheduler on the calling thread.
-    match unsafe { libc::sched_getscheduler(0) } {
-        libc::SCHED_FIFO | libc::SCHED_RR => libc::SCHED_OTHER,
-        _ => libc::SCHED_IDLE,
+/// Back to normal scheduling on the calling thread (the plant's thread may
+/// be SCHED_FIFO / SCHED_RR).
+fn leave_realtime() {
+    // SAFETY: sched_setscheduler on the calling thread.
+    unsafe {
+        let param = libc::sched_param { sched_priority: 0 };
+        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
     }
 }
 
-/// `run.mcap` in the output directory, its writer thread at
-/// [`mcap_writer_policy`] (its queue holds ~400 000 ticks at the default
-/// decimation; the file is finished after the loop). A file that cannot be
-/// created is reported and the run goes on without it.
+/// `run.mcap` in the output directory, its writer thread at the normal
+/// policy (its queue holds ~400 000 ticks at the default decimation; the
+/// file is finished after the loop). A file that cannot be created is
+/// reported and the run goes on without it.
+///
+/// Not `SCHED_IDLE`, as it was: that thread then got next to no CPU while
+/// any other work ran on the machine (a build beside the run), and the
+/// plant's end waited for it (a 30 s lockstep paper run, ~1 s of loop,
+/// beside six busy processes took 38 and 50 s), and without
+/// `CAP_SYS_NICE` a thread cannot leave `SCHED_IDLE` again. Under a
+/// realtime plant every process of the loop is above it anyway; at the
+/// normal policy (`--rt-priority off`) it measured no worse than at
+/// `SCHED_IDLE` (3 alternated pairs each: realtime paper 20 s 0–1 missed
+/// ticks in both, lockstep paper 100 s loop median 2.09 against 2.15 s).
 pub(super) fn open_mcap(cfg: &ipc_types::LaunchConfig) -> McapOutput {
-    let policy = mcap_writer_policy();
-    let out = McapOutput::start(&cfg.out_dir, &cfg.scenario, move || leave_realtime(policy));
+    let out = McapOutput::start(&cfg.out_dir, &cfg.scenario, leave_realtime);
     if let Some(e) = out.start_error() {
         tracing::warn!("run.mcap not written: {e}");
     }
@@ -104,7 +91,7 @@ impl RecordSink {
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || -> Result<RunMetrics> {
-                leave_realtime(libc::SCHED_OTHER);
+                leave_realtime();
                 while let Ok((w, r, a, st)) = rx.recv() {
                     rec.record_full(&w, &plant, &r, Some(&a), Some(&st))
                         .context("recording a tick")?;
@@ -175,11 +162,6 @@ pub(super) fn finish_mcap(
     if let Some(m) = mcap.mcap() {
         for n in notes {
             m.note(n.tick, &n.text);
-        }
-        // The loop is over: what is left of the file is the plant's own
-        // end, at a normal policy (from SCHED_IDLE only where permitted).
-        if let Some(t) = m.writer_thread() {
-            set_policy(t, libc::SCHED_OTHER);
         }
     }
     let e = mcap.finish(faults)?;
