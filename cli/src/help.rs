@@ -169,6 +169,16 @@ pub fn error_status(e: &anyhow::Error) -> u8 {
     }
 }
 
+/// Did the command fail because its output went into a pipe whose reader
+/// is gone (`orchestrator hz RUN world | head -3`)? That ends it quietly,
+/// as it ends any Unix filter.
+pub fn closed_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 pub fn print_error(e: &anyhow::Error) {
     use std::io::IsTerminal;
     match e.downcast_ref::<scenario::ScenarioError>() {

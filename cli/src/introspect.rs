@@ -172,8 +172,7 @@ pub fn echo(a: EchoArgs) -> Result<ExitCode> {
         }
     })?;
     match failed {
-        // A closed pipe (`| head`) ends echo quietly.
-        Some(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(ExitCode::SUCCESS),
+        // A closed pipe (`| head`) ends the command quietly (`main`).
         Some(e) => Err(e).context("writing to stdout"),
         None => {
             if end == End::RunEnded {
@@ -201,13 +200,18 @@ pub fn hz(a: HzArgs) -> Result<ExitCode> {
     let mut rate = Rate::default();
     let mut window_start: Option<u64> = None;
     let mut reports = 0u64;
+    let mut out = std::io::stdout().lock();
+    let mut failed = None;
     let end = topic::watch(&rec, t, &mut |m, received_ns| {
         let start = *window_start.get_or_insert(received_ns);
         rate.add(m.tick(), m.stamp_ns().unwrap_or(received_ns));
         if received_ns.saturating_sub(start) < window_ns {
             return ControlFlow::Continue(());
         }
-        println!("{}", rate_line(&a.topic, a.window, rate.report()));
+        if let Err(e) = writeln!(out, "{}", rate_line(&a.topic, a.window, rate.report())) {
+            failed = Some(e);
+            return ControlFlow::Break(());
+        }
         rate = Rate::default();
         window_start = Some(received_ns);
         reports += 1;
@@ -217,9 +221,13 @@ pub fn hz(a: HzArgs) -> Result<ExitCode> {
             ControlFlow::Continue(())
         }
     })?;
+    if let Some(e) = failed {
+        return Err(e).context("writing to stdout");
+    }
     if end != End::Done {
         if let Some(r) = rate.report() {
-            println!("{}", rate_line(&a.topic, a.window, Some(r)));
+            writeln!(out, "{}", rate_line(&a.topic, a.window, Some(r)))
+                .context("writing to stdout")?;
         }
         if end == End::RunEnded {
             eprintln!("the run ended");

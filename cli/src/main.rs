@@ -292,6 +292,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(code) => code,
+        // Output into a pipe that closed (`| head`): the reader had enough.
+        Err(e) if help::closed_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             help::print_error(&e);
             ExitCode::from(help::error_status(&e))
@@ -552,7 +554,12 @@ fn up(
     // written or not: the terminal may be all that is left of the summary.
     let written = summary_file.write(&summary);
     if !quiet {
-        print!("{}", report::human(&summary, dir));
+        // A terminal or pipe that cannot take it loses the report, which
+        // is in summary.json; the exit status still says how the run ended.
+        let _ = std::io::Write::write_all(
+            &mut std::io::stdout(),
+            report::human(&summary, dir).as_bytes(),
+        );
     } else if let Some(why) = summary["failure"].as_str() {
         // Quiet keeps the terminal clear, not the reason a run failed.
         eprintln!("FAILED: {why} (logs: {})", dir.join("logs").display());

@@ -44,6 +44,47 @@ fn orch(cwd: &Path, args: &[&str], timeout: Duration) -> (ExitStatus, String, St
     (status, read(out.path()), read(err.path()))
 }
 
+/// Run `orchestrator <args>` in `cwd` into a pipe that is closed after its
+/// first line (as `| head -1` does), killed after `timeout`; (status,
+/// that line, stderr).
+fn first_line_then_close(
+    cwd: &Path,
+    args: &[&str],
+    timeout: Duration,
+) -> (ExitStatus, String, String) {
+    use std::io::BufRead;
+    let err = tempfile::NamedTempFile::new().expect("stderr file");
+    let mut child = Command::new(orchestrator_bin())
+        .args(args)
+        .current_dir(cwd)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::from(File::create(err.path()).expect("stderr")))
+        .spawn()
+        .expect("starting orchestrator");
+    let mut line = String::new();
+    if let Some(out) = child.stdout.take() {
+        let _ = std::io::BufReader::new(out).read_line(&mut line);
+    }
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("try_wait") {
+            break s;
+        }
+        if t.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("orchestrator {args:?} went on writing into a closed pipe for {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    (
+        status,
+        line,
+        std::fs::read_to_string(err.path()).unwrap_or_default(),
+    )
+}
+
 /// The runs `list --json` shows.
 fn listed(cwd: &Path) -> Vec<Value> {
     let (st, out, err) = orch(cwd, &["list", "--json"], Duration::from_secs(10));
@@ -123,6 +164,18 @@ fn a_running_run_is_listed_observed_and_logged() {
         .and_then(|x| x.parse().ok())
         .unwrap_or_else(|| panic!("no rate in {out:?}"));
     assert!(hz > 0.0, "{out}");
+    // Into a pipe that closes (`| head -1`): the first line, then a quiet end.
+    for (args, starts) in [
+        (&["hz", &dir, "world", "--window", "0.2"][..], "world: "),
+        (&["echo", &dir, "world"][..], "tick "),
+    ] {
+        let (st, line, err) = first_line_then_close(cwd, args, Duration::from_secs(20));
+        assert!(line.starts_with(starts), "{args:?}: first line {line:?}");
+        assert!(
+            st.success() && err.is_empty(),
+            "{args:?} after the pipe closed: {st}, stderr:\n{err}"
+        );
+    }
 
     // logs: the plant's and follower 2's (agent-1.log).
     let (st, out, err) = orch(cwd, &["logs", "latest", "plant"], Duration::from_secs(10));
