@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use orchestrator::rundir;
 
-use crate::{help, set_duration, stop_on_signals};
+use crate::{help, load_scenario, stop_on_signals};
 
 // The arguments of `bench`.
 #[derive(Args)]
@@ -144,8 +144,7 @@ fn bench_whole(
     quiet: bool,
 ) -> Result<ExitCode> {
     use bench::whole;
-    let mut s = scenario::load_with(path, set)?;
-    set_duration(&mut s, duration)?;
+    let s = load_scenario(path, set, duration)?;
     let repeat = repeat.unwrap_or(3);
     let out_dir = out.unwrap_or_else(|| rundir::default_dir(&format!("bench-{}", s.name)));
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;

@@ -75,8 +75,7 @@ pub struct JoinArgs {
 /// `join`: run this host's followers of the run at `--connect`.
 pub fn join(a: JoinArgs, stop: &std::sync::atomic::AtomicBool) -> Result<ExitCode> {
     scenario::check_host_id(&a.host).map_err(|e| anyhow::anyhow!("--host: {e}"))?;
-    let mut s = scenario::load_with(&a.scenario, &a.set)?;
-    crate::set_duration(&mut s, a.duration)?;
+    let s = crate::load_scenario(&a.scenario, &a.set, a.duration)?;
     let out = match a.out {
         Some(d) => d,
         None => orchestrator::rundir::claim(None, &format!("join-{}", a.host))?,

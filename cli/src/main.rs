@@ -204,7 +204,8 @@ struct UpArgs {
     #[arg(long, value_enum)]
     mode: Option<ModeArg>,
     /// Override the scenario's duration of simulated time: seconds (`30`)
-    /// or with a unit (`30s`, `1m30s`, `500ms`).
+    /// or with a unit (`30s`, `1m30s`, `500ms`); checked as the file's
+    /// `scenario.duration` is.
     #[arg(long, value_parser = help::seconds)]
     duration: Option<f64>,
     /// Run directory (default runs/<scenario>-<UTC timestamp>).
@@ -447,16 +448,24 @@ fn rt_priority(text: &str) -> Result<RtPriority, String> {
     }
 }
 
-/// `--duration`: a positive number of seconds replaces the scenario's.
-pub(crate) fn set_duration(s: &mut Scenario, duration: Option<f64>) -> Result<()> {
+/// The scenario at `path` with its `--set` overrides and then
+/// `--duration`, which is the override `scenario.duration` (so the file's
+/// rules check it: at least one tick, at most the longest run, the leader
+/// and obstacles over the whole of it).
+pub(crate) fn load_scenario(
+    path: &std::path::Path,
+    set: &[scenario::Override],
+    duration: Option<f64>,
+) -> Result<Scenario> {
+    let mut set = set.to_vec();
     if let Some(d) = duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds, got {d}"
-        );
-        s.duration = d;
+        set.push(scenario::Override::given_as(
+            format!("--duration {d:?}"),
+            "scenario.duration",
+            format!("{d:?}"),
+        ));
     }
-    Ok(())
+    Ok(scenario::load_with(path, &set)?)
 }
 
 /// A flag that SIGINT, SIGTERM and SIGHUP set
@@ -478,8 +487,7 @@ fn up_command(a: UpArgs) -> Result<ExitCode> {
         ),
         None => None,
     };
-    let mut s = scenario::load_with(&a.scenario, &a.set)?;
-    set_duration(&mut s, a.duration)?;
+    let mut s = load_scenario(&a.scenario, &a.set, a.duration)?;
     s.output.mcap &= !a.no_mcap;
     if let Some(m) = a.mode {
         s.mode = match m {

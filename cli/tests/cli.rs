@@ -13,6 +13,30 @@ fn orchestrator(args: &[&str]) -> Output {
         .expect("run orchestrator")
 }
 
+/// [`orchestrator`], killed (with its run) if it has not ended within
+/// `limit`: a command that should be refused at once must not hang a test.
+fn orchestrator_within(args: &[&str], limit: std::time::Duration) -> Output {
+    use std::process::Stdio;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_orchestrator"))
+        .args(args)
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run orchestrator");
+    let t = std::time::Instant::now();
+    while child.try_wait().expect("try_wait").is_none() {
+        if t.elapsed() > limit {
+            // Its children follow it (PR_SET_PDEATHSIG).
+            let _ = child.kill();
+            let out = child.wait_with_output().expect("wait");
+            panic!("orchestrator {args:?} still running after {limit:?}: {out:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("wait")
+}
+
 fn paper() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml")
 }
@@ -151,4 +175,34 @@ fn set_errors_name_the_override() {
     assert!(text(&out.stderr).contains("numbered from 1"), "{out:?}");
     let out = orchestrator(&["check", p, "--set", "followers[5].mass=1"]);
     assert!(text(&out.stderr).contains("no follower 5"), "{out:?}");
+}
+
+/// `--duration` is the override `scenario.duration`: the file's rules
+/// check it (before, only "positive" was: `--duration 1e308` started a run
+/// of 2^64 ticks), and its errors name the flag. A refused duration
+/// starts nothing (no run directory).
+#[test]
+fn duration_is_checked_by_the_rules_of_the_file() {
+    let p = paper();
+    let p = p.to_str().expect("UTF-8 path");
+    let d = std::env::temp_dir().join(format!("safeswarm-cli-duration-{}", std::process::id()));
+    for (value, says) in [
+        ("1e308", "must be at most 1e6 s"),
+        ("0.0001", "must be at least one tick"),
+    ] {
+        let out_dir = d.join(value);
+        let o = out_dir.to_str().expect("UTF-8 path");
+        let out = orchestrator_within(
+            &["up", p, "--duration", value, "--out", o, "-q"],
+            std::time::Duration::from_secs(20),
+        );
+        assert_eq!(out.status.code(), Some(1), "{out:?}");
+        let err = text(&out.stderr);
+        assert!(
+            err.contains("in --duration ") && err.contains(says),
+            "{err}"
+        );
+        assert!(!out_dir.exists(), "{} was made", out_dir.display());
+    }
+    let _ = std::fs::remove_dir_all(&d);
 }

@@ -125,14 +125,14 @@ fn render_one(renderer: &Renderer, e: &ScenarioError) -> String {
             excerpt,
         ),
         ScenarioError::Override {
-            set,
+            given,
             field,
             message,
             help,
             excerpt,
         } => (
             None,
-            format!("in --set {set}: {field}: {message}"),
+            format!("in {given}: {field}: {message}"),
             help,
             excerpt,
         ),

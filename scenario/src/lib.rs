@@ -69,11 +69,13 @@ pub enum ScenarioError {
         help: Option<String>,
         excerpt: Box<Excerpt>,
     },
-    /// A `--set KEY=VALUE` override that cannot be applied, or whose value
-    /// breaks a rule; the excerpt is the override itself.
-    #[error("in --set {set}: {field}: {message}")]
+    /// A command-line override (`--set KEY=VALUE`, or a flag such as
+    /// `--duration` that stands for one) that cannot be applied, or whose
+    /// value breaks a rule; `given` is how the user wrote it, the excerpt
+    /// is `KEY=VALUE`.
+    #[error("in {given}: {field}: {message}")]
     Override {
-        set: String,
+        given: String,
         field: String,
         message: String,
         help: Option<String>,

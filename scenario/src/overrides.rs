@@ -18,6 +18,9 @@ use crate::{Excerpt, ScenarioError};
 pub struct Override {
     pub path: String,
     pub value: String,
+    /// How the user gave it, when not as `--set KEY=VALUE` (e.g.
+    /// `--duration 60`): errors name it so.
+    pub given_as: Option<String>,
 }
 
 impl std::str::FromStr for Override {
@@ -33,6 +36,7 @@ impl std::str::FromStr for Override {
         Ok(Self {
             path: path.to_string(),
             value: value.trim().to_string(),
+            given_as: None,
         })
     }
 }
@@ -44,6 +48,24 @@ impl std::fmt::Display for Override {
 }
 
 impl Override {
+    /// The override a command-line flag stands for (`--duration 60` is
+    /// `scenario.duration = 60.0`): the file's rules check its value, and
+    /// its errors name the flag as `given_as`.
+    pub fn given_as(given_as: String, path: &str, value: String) -> Self {
+        Self {
+            path: path.to_string(),
+            value,
+            given_as: Some(given_as),
+        }
+    }
+
+    /// How the user gave it: `--set KEY=VALUE`, or the flag.
+    fn given(&self) -> String {
+        self.given_as
+            .clone()
+            .unwrap_or_else(|| format!("--set {self}"))
+    }
+
     /// An error about this override; the excerpt is `KEY=VALUE` with the
     /// value (`on_value`) or the key underlined.
     pub(crate) fn error(
@@ -60,7 +82,7 @@ impl Override {
             0..self.path.len()
         };
         ScenarioError::Override {
-            set: text.clone(),
+            given: self.given(),
             field: field.to_string(),
             message,
             help,
