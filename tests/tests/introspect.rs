@@ -6,40 +6,52 @@ mod common;
 
 use std::fs::File;
 use std::path::Path;
-use std::process::{Command, ExitStatus, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use common::*;
 use serde_json::Value;
 
-/// Run `orchestrator <args>` in `cwd`, killed after `timeout`; (status,
-/// stdout, stderr).
-fn orch(cwd: &Path, args: &[&str], timeout: Duration) -> (ExitStatus, String, String) {
-    let out = tempfile::NamedTempFile::new().expect("stdout file");
-    let err = tempfile::NamedTempFile::new().expect("stderr file");
-    let mut child = Command::new(orchestrator_bin())
+/// `orchestrator <args>` started in `cwd`, its stderr into `err`.
+fn start(cwd: &Path, args: &[&str], stdout: Stdio, err: &Path) -> Child {
+    Command::new(orchestrator_bin())
         .args(args)
         .current_dir(cwd)
         .stdin(Stdio::null())
-        .stdout(Stdio::from(File::create(out.path()).expect("stdout")))
-        .stderr(Stdio::from(File::create(err.path()).expect("stderr")))
+        .stdout(stdout)
+        .stderr(Stdio::from(File::create(err).expect("stderr")))
         .spawn()
-        .expect("starting orchestrator");
+        .expect("starting orchestrator")
+}
+
+/// Wait for `child` (`orchestrator <args>`); killed after `timeout`, and
+/// the test fails with its stderr (`err`).
+fn wait_within(child: &mut Child, args: &[&str], timeout: Duration, err: &Path) -> ExitStatus {
     let t = Instant::now();
-    let status = loop {
+    loop {
         if let Some(s) = child.try_wait().expect("try_wait") {
-            break s;
+            return s;
         }
         if t.elapsed() > timeout {
             let _ = child.kill();
             let _ = child.wait();
             panic!(
                 "orchestrator {args:?} did not finish within {timeout:?}; stderr:\n{}",
-                std::fs::read_to_string(err.path()).unwrap_or_default()
+                std::fs::read_to_string(err).unwrap_or_default()
             );
         }
         std::thread::sleep(Duration::from_millis(20));
-    };
+    }
+}
+
+/// Run `orchestrator <args>` in `cwd`, killed after `timeout`; (status,
+/// stdout, stderr).
+fn orch(cwd: &Path, args: &[&str], timeout: Duration) -> (ExitStatus, String, String) {
+    let out = tempfile::NamedTempFile::new().expect("stdout file");
+    let err = tempfile::NamedTempFile::new().expect("stderr file");
+    let stdout = Stdio::from(File::create(out.path()).expect("stdout"));
+    let mut child = start(cwd, args, stdout, err.path());
+    let status = wait_within(&mut child, args, timeout, err.path());
     let read = |p: &Path| std::fs::read_to_string(p).unwrap_or_default();
     (status, read(out.path()), read(err.path()))
 }
@@ -54,35 +66,14 @@ fn first_line_then_close(
 ) -> (ExitStatus, String, String) {
     use std::io::BufRead;
     let err = tempfile::NamedTempFile::new().expect("stderr file");
-    let mut child = Command::new(orchestrator_bin())
-        .args(args)
-        .current_dir(cwd)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::from(File::create(err.path()).expect("stderr")))
-        .spawn()
-        .expect("starting orchestrator");
+    let mut child = start(cwd, args, Stdio::piped(), err.path());
     let mut line = String::new();
     if let Some(out) = child.stdout.take() {
         let _ = std::io::BufReader::new(out).read_line(&mut line);
     }
-    let t = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("try_wait") {
-            break s;
-        }
-        if t.elapsed() > timeout {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("orchestrator {args:?} went on writing into a closed pipe for {timeout:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    (
-        status,
-        line,
-        std::fs::read_to_string(err.path()).unwrap_or_default(),
-    )
+    let status = wait_within(&mut child, args, timeout, err.path());
+    let err = std::fs::read_to_string(err.path()).unwrap_or_default();
+    (status, line, err)
 }
 
 /// The runs `list --json` shows.
