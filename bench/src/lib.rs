@@ -16,6 +16,7 @@
 //! | `iceoryx2` | 1 `plant` + n `agent` processes, as `orchestrator up` | the runtime's: `sched_yield` polling for a bounded time, then short naps (`runtime::wait`) |
 //! | `uds` | 1 plant + n agents (`orchestrator bench-node`) | blocking `recv`/`ppoll` on `SOCK_SEQPACKET` socket pairs, the same bytes |
 //! | `in-process` | threads of this process | crossbeam channels (blocking `recv`) |
+//! | `floor` | 1 plant + n agents (`orchestrator bench-node`), no messages | the runtime's waits on one shared page ([`floor`]): the part of a tick no transport avoids |
 //!
 //! Figures per (transport, mode, swarm size), as percentiles in µs:
 //! - round trip: the plant publishes world k → the last command of tick k
@@ -39,6 +40,7 @@
 //! every transport alike (the runtime's `Placement`).
 
 mod common;
+mod floor;
 mod inproc;
 mod iox;
 pub mod proto;
@@ -180,7 +182,7 @@ impl BenchExtras {
                 .split(',')
                 .map(|s| {
                     Transport::parse(s).with_context(|| {
-                        format!("SAFESWARM_BENCH_TRANSPORTS: {s:?} is not one of iceoryx2, uds, in-process, zenoh")
+                        format!("SAFESWARM_BENCH_TRANSPORTS: {s:?} is not one of iceoryx2, uds, in-process, zenoh, floor")
                     })
                 })
                 .collect::<Result<_>>()?;
@@ -506,6 +508,7 @@ mod tests {
         assert_eq!(Transport::parse(" uds"), Some(Transport::Uds));
         assert_eq!(Transport::parse("tcp"), None);
         assert_eq!(Transport::parse("zenoh"), Some(Transport::Zenoh));
+        assert_eq!(Transport::parse("floor"), Some(Transport::Floor));
         assert!(
             !Transport::DEFAULT.contains(&Transport::Zenoh),
             "on request only"

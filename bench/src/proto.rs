@@ -24,18 +24,27 @@ pub enum Transport {
     /// (`orchestrator join`, its own iceoryx2): world, leader and commands
     /// cross through the two hosts' bridges over Zenoh on 127.0.0.1.
     Zenoh,
+    /// No transport: the same processes wake, stamp a shared page and wait
+    /// as the runtime's do (`floor`): what a tick costs the machine itself.
+    Floor,
 }
 
 impl Transport {
-    pub const ALL: [Transport; 4] = [
+    pub const ALL: [Transport; 5] = [
         Transport::Iceoryx2,
         Transport::Uds,
         Transport::InProcess,
         Transport::Zenoh,
+        Transport::Floor,
     ];
     /// What a sweep measures unless told otherwise (Zenoh on request: a
     /// bridged tick costs ~0.5 ms, a 64-agent sweep would take minutes).
-    pub const DEFAULT: [Transport; 3] = [Transport::Iceoryx2, Transport::Uds, Transport::InProcess];
+    pub const DEFAULT: [Transport; 4] = [
+        Transport::Iceoryx2,
+        Transport::Uds,
+        Transport::InProcess,
+        Transport::Floor,
+    ];
     /// The label in bench.json.
     pub fn label(self) -> &'static str {
         match self {
@@ -43,6 +52,7 @@ impl Transport {
             Transport::Uds => "uds",
             Transport::InProcess => "in-process",
             Transport::Zenoh => "zenoh",
+            Transport::Floor => "floor",
         }
     }
     pub fn parse(s: &str) -> Option<Self> {
@@ -108,6 +118,8 @@ pub struct NodeConfig {
     /// Agents: the plant's pid (they exit when it is gone).
     pub plant_pid: u32,
     pub uds: Option<UdsFds>,
+    /// The floor row's shared page (an inherited memfd).
+    pub page_fd: Option<i32>,
     /// Pin the process to this CPU.
     pub cpu: Option<usize>,
 }
@@ -357,6 +369,7 @@ mod tests {
                 plant: 5,
                 edges: vec![(2, 7)],
             }),
+            page_fd: Some(9),
             cpu: None,
         };
         let mut buf = Vec::new();

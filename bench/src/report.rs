@@ -255,7 +255,7 @@ impl Document {
             self.extras.repeat,
             self.extras.pin
         ));
-        s.push_str("iceoryx2 = the runtime itself (`plant` and `agent` processes, trivial law). Round trip = plant publishes the world → last command of that tick received. Link = neighbour estimate published → taken in at the receiver's next tick. Compute = the agent's step (iceoryx2: inputs in → estimate sent; the baselines: the law alone). All in µs. `× iceoryx2` = round-trip p50 / iceoryx2's p50 (same mode, same size).\n\n");
+        s.push_str("iceoryx2 = the runtime itself (`plant` and `agent` processes, trivial law). Round trip = plant publishes the world → last command of that tick received. Link = neighbour estimate published → taken in at the receiver's next tick. Compute = the agent's step (iceoryx2: inputs in → estimate sent; the baselines: the law alone). All in µs. `× iceoryx2` = round-trip p50 / iceoryx2's p50 (same mode, same size). floor = the same processes waiting as the runtime's do, with nothing sent and nothing computed (one shared page): what a tick costs this machine whatever the transport; its round trip ends when the last agent is done.\n\n");
         s.push_str("| transport | mode | agents | rt p50 | rt p90 | rt p99 | rt p99.9 | rt max | link p50 | compute p50 | missed | × iceoryx2 |\n");
         s.push_str(
             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
@@ -359,6 +359,7 @@ fn colour(t: Transport) -> RGBColor {
         Transport::Uds => RGBColor(217, 83, 25),
         Transport::InProcess => RGBColor(119, 172, 48),
         Transport::Zenoh => RGBColor(126, 47, 142),
+        Transport::Floor => RGBColor(90, 90, 90),
     }
 }
 

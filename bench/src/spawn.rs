@@ -19,7 +19,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use ipc_types::{RunIds, RunRoot};
 
 use super::proto::{self, BenchMode, NodeConfig, NodeReport, NodeRole, Transport, UdsFds};
-use super::{inproc, iox, uds, BenchResult, Pcts, Pin};
+use super::{floor, inproc, iox, uds, BenchResult, Pcts, Pin};
 
 /// What to measure.
 pub struct Measure<'a> {
@@ -259,6 +259,11 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
             edge_ends[b].push((a as u32, fb));
         }
     }
+    // The floor's shared page (floor only), inherited by every node.
+    let page = (m.transport == Transport::Floor)
+        .then(floor::create_page)
+        .transpose()?;
+    let page_fd = page.as_ref().map(|f| f.as_raw_fd());
     let base = NodeConfig {
         role: NodeRole::Plant,
         transport: m.transport,
@@ -271,6 +276,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         orchestrator_pid: std::process::id(),
         plant_pid: 0,
         uds: None,
+        page_fd,
         cpu: cpu_for(m.pin, 0, m.n),
     };
     let mut nodes: Vec<Node> = Vec::with_capacity(n + 1);
@@ -282,10 +288,12 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
         }),
         ..base.clone()
     };
-    nodes.push(spawn(m.exe, "plant", &cfg, plant_fds)?);
+    let mut keep = plant_fds;
+    keep.extend(page_fd);
+    nodes.push(spawn(m.exe, "plant", &cfg, keep)?);
     let plant_pid = nodes[0].child.id();
     for i in 0..n {
-        let mut keep = Vec::new();
+        let mut keep: Vec<i32> = page_fd.into_iter().collect();
         let uds = (m.transport == Transport::Uds).then(|| {
             let plant = agent_ends[i].as_raw_fd();
             let edges: Vec<(u32, i32)> = edge_ends[i]
@@ -313,6 +321,7 @@ fn processes(m: &Measure, run: &RunIds) -> Result<Reports> {
     drop(plant_ends);
     drop(agent_ends);
     drop(edge_ends);
+    drop(page);
 
     let limit = timeout(m);
     let started = Instant::now();
@@ -387,6 +396,8 @@ pub fn node_main() -> Result<()> {
         }
         (NodeRole::Plant, Transport::Uds) => uds::plant(&cfg)?,
         (NodeRole::Agent(i), Transport::Uds) => uds::agent(&cfg, i as usize)?,
+        (NodeRole::Plant, Transport::Floor) => floor::plant(&cfg)?,
+        (NodeRole::Agent(i), Transport::Floor) => floor::agent(&cfg, i as usize)?,
         (_, Transport::InProcess) => bail!("the in-process baseline has no bench-node"),
     };
     let line = serde_json::to_string(&report).context("encoding the report")?;

@@ -33,12 +33,14 @@ pub(crate) struct BenchArgs {
     modes: Vec<String>,
     /// Transports, comma separated (iceoryx2 is the runtime itself; zenoh
     /// the runtime with every follower on a second "host" of this machine,
-    /// bridged over Zenoh on 127.0.0.1: on request only).
+    /// bridged over Zenoh on 127.0.0.1: on request only; floor the same
+    /// processes waiting as the runtime's do with nothing sent: what a tick
+    /// costs the machine itself).
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "iceoryx2,uds,in-process",
-        value_parser = ["iceoryx2", "uds", "in-process", "zenoh"]
+        default_value = "iceoryx2,uds,in-process,floor",
+        value_parser = ["iceoryx2", "uds", "in-process", "zenoh", "floor"]
     )]
     transports: Vec<String>,
     /// Measurements per point; the one with the median round-trip p50 is
@@ -121,7 +123,7 @@ fn bench_extras(a: &BenchArgs) -> Result<bench::BenchExtras> {
         .iter()
         .map(|t| {
             Transport::parse(t).with_context(|| {
-                format!("--transports: {t:?} is not iceoryx2, uds, in-process or zenoh")
+                format!("--transports: {t:?} is not iceoryx2, uds, in-process, zenoh or floor")
             })
         })
         .collect::<Result<_>>()?;

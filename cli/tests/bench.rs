@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use serde_json::Value;
+use serde_json::{json, Value};
 
 fn pcts_ok(v: &Value, what: &str) {
     let keys = ["p50", "p90", "p99", "p999", "max"];
@@ -79,6 +79,17 @@ fn run_to_end(args: &[&str], out: &Path) -> u32 {
     pid
 }
 
+/// A bench of one measurement: its entry in bench.json and the
+/// orchestrator's pid.
+fn the_one_result(args: &[&str], out: &Path) -> (Value, u32) {
+    let pid = run_to_end(args, out);
+    let text = std::fs::read_to_string(out.join("bench.json")).expect("bench.json");
+    let doc: Value = serde_json::from_str(&text).expect("bench.json is JSON");
+    let results = doc["results"].as_array().expect("results");
+    assert_eq!(results.len(), 1, "{results:#?}");
+    (results[0].clone(), pid)
+}
+
 #[test]
 fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     let out = tempfile::tempdir().expect("temp dir");
@@ -112,31 +123,39 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     assert_eq!(per_tick.len(), 2);
 
     let results = doc["results"].as_array().expect("results");
-    // 2 sizes x 1 mode x 3 transports.
-    assert_eq!(results.len(), 6, "{results:#?}");
+    // 2 sizes x 1 mode x 4 transports.
+    assert_eq!(results.len(), 8, "{results:#?}");
     let mut seen = std::collections::BTreeSet::new();
     for r in results {
         let t = r["transport"].as_str().expect("transport");
-        assert!(["iceoryx2", "uds", "in-process"].contains(&t), "{t}");
+        assert!(
+            ["iceoryx2", "uds", "in-process", "floor"].contains(&t),
+            "{t}"
+        );
         assert_eq!(r["mode"], "lockstep");
         let n = r["agents"].as_u64().expect("agents");
         assert!(n == 1 || n == 2);
         assert_eq!(r["status"], "ok", "{r:#}");
         assert!(r["ticks"].as_u64().is_some_and(|k| k > 0 && k <= 500));
         pcts_ok(&r["round_trip_us"], &format!("{t}/{n} round_trip_us"));
-        pcts_ok(&r["compute_us"], &format!("{t}/{n} compute_us"));
-        if n == 2 {
-            pcts_ok(&r["link_us"], &format!("{t}/{n} link_us"));
+        if t == "floor" {
+            // Nothing is sent and nothing computed: only the round trip.
+            assert!(r["compute_us"].is_null() && r["link_us"].is_null(), "{r:#}");
         } else {
-            assert!(
-                r["link_us"].is_null(),
-                "one agent has no neighbour link: {r:#}"
-            );
+            pcts_ok(&r["compute_us"], &format!("{t}/{n} compute_us"));
+            if n == 2 {
+                pcts_ok(&r["link_us"], &format!("{t}/{n} link_us"));
+            } else {
+                assert!(
+                    r["link_us"].is_null(),
+                    "one agent has no neighbour link: {r:#}"
+                );
+            }
         }
         assert_eq!(r["leftover_files"].as_array().map(|v| v.len()), Some(0));
         seen.insert((t.to_string(), n));
     }
-    assert_eq!(seen.len(), 6, "every (transport, size) once");
+    assert_eq!(seen.len(), 8, "every (transport, size) once");
 
     let md = std::fs::read_to_string(out.path().join("bench.md")).expect("bench.md");
     assert!(md.contains("| iceoryx2 | lockstep | 2 |"), "{md}");
@@ -266,7 +285,7 @@ fn bad_values_exit_2_with_the_valid_ones_and_durations_take_units() {
 #[test]
 fn the_zenoh_row_is_the_runtime_over_a_second_host_on_loopback() {
     let out = tempfile::tempdir().expect("temp dir");
-    let pid = run_to_end(
+    let (r, pid) = the_one_result(
         &[
             "bench",
             "--agents",
@@ -281,11 +300,6 @@ fn the_zenoh_row_is_the_runtime_over_a_second_host_on_loopback() {
         ],
         out.path(),
     );
-    let text = std::fs::read_to_string(out.path().join("bench.json")).expect("bench.json");
-    let doc: Value = serde_json::from_str(&text).expect("bench.json is JSON");
-    let results = doc["results"].as_array().expect("results");
-    assert_eq!(results.len(), 1, "{results:#?}");
-    let r = &results[0];
     assert_eq!(r["transport"], "zenoh");
     assert_eq!(r["status"], "ok", "{r:#}");
     assert_eq!(r["ticks"].as_u64(), Some(300), "every tick done: {r:#}");
@@ -294,6 +308,47 @@ fn the_zenoh_row_is_the_runtime_over_a_second_host_on_loopback() {
     pcts_ok(&r["link_us"], "zenoh link_us");
     let md = std::fs::read_to_string(out.path().join("bench.md")).expect("bench.md");
     assert!(md.contains("| zenoh | lockstep | 2 |"), "{md}");
+    let left = shm_files_of(pid);
+    assert!(left.is_empty(), "files of the run left behind: {left:?}");
+}
+
+/// The floor row in realtime: every tick of 3 agents at 1 kHz is released
+/// on the wall clock and done by every agent (a 0.3 s run: the ticks are
+/// counted, not timed), nothing is left behind.
+#[test]
+fn the_floor_row_runs_the_realtime_schedule_with_nothing_sent() {
+    let out = tempfile::tempdir().expect("temp dir");
+    let (r, pid) = the_one_result(
+        &[
+            "bench",
+            "--agents",
+            "3",
+            "--ticks",
+            "300",
+            "--realtime-ticks",
+            "300",
+            "--modes",
+            "realtime",
+            "--transports",
+            "floor",
+            "--quiet",
+        ],
+        out.path(),
+    );
+    assert_eq!(
+        (&r["transport"], &r["mode"]),
+        (&json!("floor"), &json!("realtime"))
+    );
+    assert_eq!(r["status"], "ok", "{r:#}");
+    let ticks = r["ticks"].as_u64().expect("ticks");
+    let missed = r["missed_deadlines"].as_u64().expect("missed_deadlines");
+    let timed = r["round_trip_us"]["count"].as_u64().expect("round trips");
+    // A tick is either timed (every agent done before the next deadline) or missed.
+    assert_eq!(timed + missed, ticks, "{r:#}");
+    assert!(timed > 0, "{r:#}");
+    // At 1 kHz the whole loop takes about 0.3 s of wall time.
+    let loop_s = r["loop_wall_s"].as_f64().expect("loop_wall_s");
+    assert!((0.25..30.0).contains(&loop_s), "loop {loop_s} s");
     let left = shm_files_of(pid);
     assert!(left.is_empty(), "files of the run left behind: {left:?}");
 }

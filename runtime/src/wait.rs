@@ -54,6 +54,10 @@ impl WaitPolicy {
     };
 }
 
+/// A realtime agent wakes up this long before the next world is due, then
+/// polls ([`WaitPolicy::REALTIME_AGENT`]).
+pub const REALTIME_WAKE_AHEAD: Duration = Duration::from_micros(200);
+
 /// Back-off state of one wait. The clock starts at the first empty poll
 /// ([`Backoff::idle`]), not at [`Backoff::new`]: a wait whose first poll
 /// succeeds (the common case in lockstep) reads no clock at all.

@@ -102,9 +102,6 @@ fn exit_of(c: StopCause) -> Exit {
     }
 }
 
-/// Realtime: wake up this long before the next world is due.
-const REALTIME_WAKE_AHEAD: Duration = Duration::from_micros(200);
-
 fn port_err(what: &str, e: impl std::fmt::Debug) -> anyhow::Error {
     anyhow::anyhow!("iceoryx2 {what}: {e:?}")
 }

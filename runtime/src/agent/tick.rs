@@ -15,9 +15,9 @@ use state::{FollowerState, LeaderState, ObstacleState, V3};
 use swarm::follower::Follower;
 
 use super::ports::{newest_world, stop_received, take_link_faults, Ports, WorldSample};
-use super::{exit_of, percentiles_us, port_err, Exit, REALTIME_WAKE_AHEAD};
+use super::{exit_of, percentiles_us, port_err, Exit};
 use crate::child::{EventWriter, Liveness};
-use crate::wait::{self, Backoff, TickSchedule, WaitPolicy};
+use crate::wait::{self, Backoff, TickSchedule, WaitPolicy, REALTIME_WAKE_AHEAD};
 
 /// One agent's tick loop: its ports, its follower (the shared rule) and its
 /// diagnostics.
