@@ -64,6 +64,12 @@ pub struct LockstepSplit {
     pub per_tick_us: f64,
     /// Median round trip: world published → the plant has every command (µs).
     pub round_trip_p50_us: f64,
+    /// Median over the agents of each agent's step p50 (µs): its inputs
+    /// taken in (leader, neighbour estimates, the world) and the
+    /// controller, i.e. an agent's turn without its waiting and sending.
+    /// With more agents than cores, a core steps about agents / cores of
+    /// them a tick, which is the compute inside the round trip.
+    pub agent_step_p50_us: f64,
 }
 
 /// `whole.json`.
@@ -142,6 +148,13 @@ fn one_run(
             tick_loop_s: o.loop_wall_s,
             per_tick_us: o.loop_wall_s * 1e6 / o.ticks_done.max(1) as f64,
             round_trip_p50_us: o.latency_us.p50,
+            agent_step_p50_us: median(
+                &o.agent_step_us
+                    .iter()
+                    .filter(|p| p.count > 0)
+                    .map(|p| p.p50)
+                    .collect::<Vec<_>>(),
+            ),
         };
         Ok((o.wall_s, Some(split)))
     }
@@ -259,8 +272,8 @@ impl WholeReport {
              Machine: {}  \nCommand: `{}`  \n\
              Scenario: {} ({} ticks of {} s, {} followers), lockstep (plant and agents as \
              processes) against `--in-process`, alternated.\n\n\
-             | repetition | in-process s | lockstep s | lockstep / in-process | lockstep set-up s | lockstep tick loop s | µs a tick (round trip p50) | lockstep trajectory.csv |\n\
-             | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
+             | repetition | in-process s | lockstep s | lockstep / in-process | lockstep set-up s | lockstep tick loop s | µs a tick (round trip p50) | agent step p50 µs | lockstep trajectory.csv |\n\
+             | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
             self.scenario,
             self.machine.one_line(),
             self.command,
@@ -271,16 +284,17 @@ impl WholeReport {
         );
         for pair in self.runs.chunks(2) {
             if let [ip, ls] = pair {
-                let (setup, tick_loop, per_tick) = match ls.lockstep {
+                let (setup, tick_loop, per_tick, step) = match ls.lockstep {
                     Some(x) => (
                         format!("{:.2}", x.setup_s),
                         format!("{:.2}", x.tick_loop_s),
                         format!("{:.1} ({:.1})", x.per_tick_us, x.round_trip_p50_us),
+                        format!("{:.2}", x.agent_step_p50_us),
                     ),
-                    None => ("–".into(), "–".into(), "–".into()),
+                    None => ("–".into(), "–".into(), "–".into(), "–".into()),
                 };
                 md += &format!(
-                    "| {} | {:.2} | {:.2} | {:.2} | {setup} | {tick_loop} | {per_tick} | {} |\n",
+                    "| {} | {:.2} | {:.2} | {:.2} | {setup} | {tick_loop} | {per_tick} | {step} | {} |\n",
                     ip.repetition,
                     ip.wall_s,
                     ls.wall_s,
@@ -293,7 +307,7 @@ impl WholeReport {
             }
         }
         md += &format!(
-            "| median | {:.2} | {:.2} | {:.2} (of the medians) | | | | {} |\n",
+            "| median | {:.2} | {:.2} | {:.2} (of the medians) | | | | | {} |\n",
             self.median_in_process_s,
             self.median_lockstep_s,
             self.ratio,
@@ -303,6 +317,11 @@ impl WholeReport {
                 "**not all identical**"
             }
         );
+        md += "\nAgent step: an agent's turn without its waiting and sending (its inputs \
+               taken in and the controller; the median of the agents' p50s). With more \
+               agents than cores, each core steps about agents / cores of them a tick: \
+               that much of the round trip is compute, the rest is the transport and the \
+               switches between processes.\n";
         md
     }
 }

@@ -219,6 +219,11 @@ fn whole_run_comparison_of_a_short_paper_run() {
         "{split}"
     );
     assert!(f("round_trip_p50_us") > 0.0, "{split}");
+    // The agents' step is inside their turn, so inside a tick of the loop.
+    assert!(
+        f("agent_step_p50_us") > 0.0 && f("agent_step_p50_us") < f("per_tick_us"),
+        "{split}"
+    );
     let ratio = doc["ratio"].as_f64().expect("ratio");
     let expect =
         runs[1]["wall_s"].as_f64().unwrap_or(0.0) / runs[0]["wall_s"].as_f64().unwrap_or(1.0);
