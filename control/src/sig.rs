@@ -27,13 +27,35 @@ pub fn sign(x: f64) -> f64 {
     }
 }
 
+/// `x^a` for `x ≥ 0`. The exponents of the fixed-time terms are ratios of
+/// odd integers, and every shipped scenario uses 1/2 and 3/2 (with −1/4 in
+/// the regularised derivative): those are computed with `sqrt`, which is
+/// correctly rounded and needs no tables (glibc's `pow` reads ~4 KB of them,
+/// cold in an agent process after its core ran 31 others: `pow` was 12 % of
+/// a 64-agent realtime agent's CPU). `x·sqrt(x)` and `1/sqrt(sqrt(x))` are
+/// within a few ulp of `powf` (tested); any other exponent goes to `powf`.
+#[inline]
+pub fn pow_nonneg(x: f64, a: f64) -> f64 {
+    if a == 0.5 {
+        x.sqrt()
+    } else if a == 1.5 {
+        x * x.sqrt()
+    } else if a == -0.25 {
+        1.0 / x.sqrt().sqrt()
+    } else if a == 1.0 {
+        x
+    } else {
+        x.powf(a)
+    }
+}
+
 /// `sig(x)^a = |x|^a sign(x)`.
 #[inline]
 pub fn sig(x: f64, a: f64) -> f64 {
     if x == 0.0 {
         0.0
     } else {
-        x.abs().powf(a) * sign(x)
+        pow_nonneg(x.abs(), a) * sign(x)
     }
 }
 
@@ -57,10 +79,10 @@ pub fn dsig(z: f64, a: f64, eps: f64) -> f64 {
         if a == 1.0 {
             1.0
         } else {
-            a * z.abs().powf(a - 1.0)
+            a * pow_nonneg(z.abs(), a - 1.0)
         }
     } else {
-        a * (z * z + eps * eps).powf(0.5 * (a - 1.0))
+        a * pow_nonneg(z * z + eps * eps, 0.5 * (a - 1.0))
     }
 }
 
@@ -73,6 +95,34 @@ pub fn dsig_v(z: &V3, a: f64, eps: f64) -> V3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Distance in units in the last place between two finite positives.
+    fn ulps(a: f64, b: f64) -> u64 {
+        a.to_bits().abs_diff(b.to_bits())
+    }
+
+    #[test]
+    fn the_sqrt_exponents_agree_with_powf_to_a_few_ulp() {
+        // Magnitudes the observers and the law meet, 1e-12 to 1e6, and a
+        // dense sweep around 1.
+        let xs = (0..4000)
+            .map(|i| 10f64.powf(-12.0 + 18.0 * i as f64 / 3999.0))
+            .chain((1..2000).map(|i| i as f64 / 1000.0));
+        for x in xs {
+            for a in [0.5, 1.5, -0.25] {
+                let (fast, pow) = (pow_nonneg(x, a), x.powf(a));
+                assert!(ulps(fast, pow) <= 2, "{x}^{a}: {fast} against powf {pow}");
+            }
+            assert_eq!(pow_nonneg(x, 1.0), x);
+            // Other exponents are powf itself.
+            assert_eq!(pow_nonneg(x, 0.7).to_bits(), x.powf(0.7).to_bits());
+        }
+        assert_eq!(pow_nonneg(0.0, 0.5), 0.0);
+        assert_eq!(pow_nonneg(0.0, 1.5), 0.0);
+        assert_eq!(pow_nonneg(0.0, -0.25), f64::INFINITY);
+        assert_eq!(pow_nonneg(f64::INFINITY, 1.5), f64::INFINITY);
+        assert!(pow_nonneg(f64::NAN, 0.5).is_nan());
+    }
 
     #[test]
     fn sig_values() {
