@@ -227,8 +227,8 @@ struct UpArgs {
     /// on CPU 0, agents alternate), blocks (as spread, graph neighbours in
     /// index order side by side), one (all on CPU 0). Default: in realtime
     /// one while the swarm's worst-case compute fits a quarter of a tick
-    /// (up to 8 agents at 1 kHz); otherwise spread when every process can
-    /// have a CPU of its own, else blocks.
+    /// (up to 8 agents at 1 kHz), else spread; in lockstep spread when
+    /// every process can have a CPU of its own, else blocks.
     #[arg(long, value_parser = ["free", "spread", "blocks", "one"], conflicts_with = "in_process")]
     pin: Option<String>,
     /// Realtime priority of the run's processes (multi-process), 1 to 98,
