@@ -27,9 +27,9 @@ pub fn sign(x: f64) -> f64 {
     }
 }
 
-/// `x^a` for `x ≥ 0`. The exponents of the fixed-time terms are ratios of
-/// odd integers, and every shipped scenario uses 1/2 and 3/2 (with −1/4 in
-/// the regularised derivative): those are computed with `sqrt`, which is
+/// `x^a` for `x ≥ 0`. Every shipped scenario's fixed-time exponents are 1/2
+/// and 3/2 (with −1/4 in the regularised derivative, and 1/2 as the
+/// derivative's exponent of 3/2): those are computed with `sqrt`, which is
 /// correctly rounded and needs no tables (glibc's `pow` reads ~4 KB of them,
 /// cold in an agent process after its core ran 31 others: `pow` was 12 % of
 /// a 64-agent realtime agent's CPU). `x·sqrt(x)` and `1/sqrt(sqrt(x))` are
