@@ -175,7 +175,7 @@ fn a_killed_plant_leaves_whole_rows_and_a_summary_of_what_was_known() {
 /// before this one blocked once the pipe was full, ~20 s into the stop
 /// (measured on this machine class, this test's timing: 12 896 overruns,
 /// 10.2 s late; this build: 116 overruns, 5 ms; a quiet run has 8-330
-/// overruns in 30 s, README "Performance").
+/// overruns in 30 s, docs/performance.md).
 #[test]
 fn a_stopped_orchestrator_does_not_stall_the_realtime_plant() {
     let _g = serial();
