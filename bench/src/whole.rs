@@ -1,9 +1,13 @@
 //! `orchestrator bench --scenario FILE`: what the runtime costs on a whole
-//! scenario. The scenario runs `--in-process` and in lockstep (plant and
-//! agents as processes), alternated `repeat` times (the order flips every
-//! repetition, so drift of the machine hits both alike); reported are the
-//! wall times, their medians, the ratio of the medians, and whether every
-//! lockstep `trajectory.csv` is byte for byte the in-process one. A
+//! scenario. Each repetition runs the scenario three times: `--in-process`,
+//! in lockstep (plant and agents as processes), and in lockstep with the
+//! bench's trivial law in place of the controller (`control::trivial`:
+//! the same processes, graph, plant and recording, so its tick is the
+//! runtime's own cost on this scenario and the difference to the lockstep
+//! tick is the controller's). The order flips every repetition, so drift
+//! of the machine hits all alike; reported are the wall times, their
+//! medians, the ratio of the lockstep and in-process medians, and whether
+//! every lockstep `trajectory.csv` is byte for byte the in-process one. A
 //! lockstep run's wall time is split as the plant saw it: set-up (spawn to
 //! tick 0), the tick loop (per tick, beside the round trip's median: world
 //! published → the plant has every command), and the rest (the end).
@@ -30,7 +34,7 @@ pub struct WholeOptions<'a> {
     pub scenario: &'a Scenario,
     /// The command line, for the report.
     pub command: String,
-    /// Pairs of runs (in-process + lockstep).
+    /// Repetitions (in-process, lockstep, lockstep with the trivial law).
     pub repeat: usize,
     pub out_dir: PathBuf,
     /// Keep every run's directory (trajectory.csv etc.).
@@ -44,7 +48,7 @@ pub struct WholeOptions<'a> {
 pub struct WholeRun {
     /// 1-based repetition.
     pub repetition: usize,
-    /// `in-process` or `lockstep`.
+    /// `in-process`, `lockstep` or `lockstep-trivial` ([`Arm::mode`]).
     pub mode: &'static str,
     pub wall_s: f64,
     /// Lockstep: its trajectory.csv equals the same repetition's in-process one.
@@ -84,8 +88,17 @@ pub struct WholeReport {
     pub runs: Vec<WholeRun>,
     pub median_in_process_s: f64,
     pub median_lockstep_s: f64,
+    /// The trivial-law lockstep runs' median wall time (s).
+    pub median_trivial_s: f64,
     /// median lockstep / median in-process.
     pub ratio: f64,
+    /// Medians of the tick loop per tick (µs): lockstep, and lockstep
+    /// with the trivial law.
+    pub median_tick_us: f64,
+    pub median_trivial_tick_us: f64,
+    /// The controller's share of a lockstep tick (µs):
+    /// `median_tick_us − median_trivial_tick_us`.
+    pub controller_tick_us: f64,
     /// Every lockstep trajectory equals its in-process one.
     pub identical: bool,
 }
@@ -102,15 +115,41 @@ pub fn median(v: &[f64]) -> f64 {
     }
 }
 
+/// The three runs of a repetition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Arm {
+    /// The in-process reference.
+    InProcess,
+    /// Plant and agents as processes, with the scenario's controller.
+    Lockstep,
+    /// The same processes with the bench's trivial law.
+    Trivial,
+}
+
+impl Arm {
+    /// Every arm, in the order of a repetition's runs in the report (the
+    /// declaration order: `arm as usize` indexes it).
+    const ALL: [Arm; 3] = [Arm::InProcess, Arm::Lockstep, Arm::Trivial];
+
+    /// `WholeRun::mode`.
+    fn mode(self) -> &'static str {
+        match self {
+            Arm::InProcess => "in-process",
+            Arm::Lockstep => "lockstep",
+            Arm::Trivial => "lockstep-trivial",
+        }
+    }
+}
+
 /// One run: its wall time (s) and, in lockstep, its split.
 fn one_run(
     s: &Scenario,
     dir: &Path,
-    in_process: bool,
+    arm: Arm,
     stop: &Arc<AtomicBool>,
 ) -> Result<(f64, Option<LockstepSplit>)> {
     rundir::prepare(dir)?;
-    if in_process {
+    if arm == Arm::InProcess {
         let (o, mcap_error) = orchestrator::recorded::in_process(s, dir, |_, _| {}, stop)?;
         if let Some(e) = mcap_error {
             eprintln!("warning: run.mcap: {e}");
@@ -127,6 +166,9 @@ fn one_run(
         opts.stop = Some(Arc::clone(stop));
         // No figures are drawn of a measured run.
         opts.series = false;
+        if arm == Arm::Trivial {
+            opts.law = ipc_types::LawChoice::Trivial;
+        }
         let o = multiproc::run(s, opts)?;
         match &o.stop {
             multiproc::StopReason::Completed => {}
@@ -175,38 +217,37 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
     let runs_dir = opts.out_dir.join("runs");
     std::fs::create_dir_all(&runs_dir)
         .with_context(|| format!("creating {}", runs_dir.display()))?;
-    let total = 2 * opts.repeat;
+    let total = Arm::ALL.len() * opts.repeat;
     let mut runs = Vec::with_capacity(total);
     let mut keep_all = opts.keep_runs;
     for r in 1..=opts.repeat {
-        let ip_dir = runs_dir.join(format!("{r}-in-process"));
-        let ls_dir = runs_dir.join(format!("{r}-lockstep"));
-        // Odd repetitions start in-process, even ones in lockstep.
-        let order = if r % 2 == 1 {
-            [true, false]
-        } else {
-            [false, true]
-        };
-        let mut wall = [0.0; 2];
-        let mut split = None;
-        for (j, in_process) in order.into_iter().enumerate() {
+        let dir = |arm: Arm| runs_dir.join(format!("{r}-{}", arm.mode()));
+        // Odd repetitions start in-process, even ones end there; the
+        // lockstep run is always in the middle.
+        let mut order = Arm::ALL;
+        if r % 2 == 0 {
+            order.reverse();
+        }
+        let mut measured = [(0.0, None); 3];
+        for (j, arm) in order.into_iter().enumerate() {
             if stop.load(Ordering::Relaxed) {
                 bail!("interrupted");
             }
-            let dir = if in_process { &ip_dir } else { &ls_dir };
-            let mode = if in_process { "in-process" } else { "lockstep" };
-            let (w, sp) = one_run(s, dir, in_process, stop)
-                .with_context(|| format!("repetition {r}, {mode} run in {}", dir.display()))?;
-            wall[usize::from(!in_process)] = w;
-            split = split.or(sp);
+            let d = dir(arm);
+            let m = one_run(s, &d, arm, stop).with_context(|| {
+                format!("repetition {r}, {} run in {}", arm.mode(), d.display())
+            })?;
             if !opts.quiet {
                 eprintln!(
-                    "[{}/{total}] {mode:<10} {:.2} s wall",
-                    2 * (r - 1) + j + 1,
-                    wall[usize::from(!in_process)]
+                    "[{}/{total}] {:<16} {:.2} s wall",
+                    Arm::ALL.len() * (r - 1) + j + 1,
+                    arm.mode(),
+                    m.0
                 );
             }
+            measured[arm as usize] = m;
         }
+        let (ip_dir, ls_dir) = (dir(Arm::InProcess), dir(Arm::Lockstep));
         let identical = same_file(
             &ip_dir.join("trajectory.csv"),
             &ls_dir.join("trajectory.csv"),
@@ -219,20 +260,15 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
                 ip_dir.display()
             );
         }
-        runs.push(WholeRun {
-            repetition: r,
-            mode: "in-process",
-            wall_s: wall[0],
-            identical_to_in_process: None,
-            lockstep: None,
-        });
-        runs.push(WholeRun {
-            repetition: r,
-            mode: "lockstep",
-            wall_s: wall[1],
-            identical_to_in_process: Some(identical),
-            lockstep: split,
-        });
+        for (arm, (wall_s, lockstep)) in Arm::ALL.into_iter().zip(measured) {
+            runs.push(WholeRun {
+                repetition: r,
+                mode: arm.mode(),
+                wall_s,
+                identical_to_in_process: (arm == Arm::Lockstep).then_some(identical),
+                lockstep,
+            });
+        }
     }
     if !keep_all {
         std::fs::remove_dir_all(&runs_dir)
@@ -244,8 +280,16 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
             .map(|x| x.wall_s)
             .collect()
     };
-    let median_in_process_s = median(&walls("in-process"));
-    let median_lockstep_s = median(&walls("lockstep"));
+    let per_tick = |arm: Arm| -> Vec<f64> {
+        runs.iter()
+            .filter(|x| x.mode == arm.mode())
+            .filter_map(|x| x.lockstep.map(|l| l.per_tick_us))
+            .collect()
+    };
+    let median_in_process_s = median(&walls(Arm::InProcess.mode()));
+    let median_lockstep_s = median(&walls(Arm::Lockstep.mode()));
+    let median_tick_us = median(&per_tick(Arm::Lockstep));
+    let median_trivial_tick_us = median(&per_tick(Arm::Trivial));
     let identical = runs
         .iter()
         .all(|x| x.identical_to_in_process != Some(false));
@@ -259,6 +303,10 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
         ratio: median_lockstep_s / median_in_process_s,
         median_in_process_s,
         median_lockstep_s,
+        median_trivial_s: median(&walls(Arm::Trivial.mode())),
+        median_tick_us,
+        median_trivial_tick_us,
+        controller_tick_us: median_tick_us - median_trivial_tick_us,
         runs,
         identical,
     })
@@ -271,9 +319,10 @@ impl WholeReport {
             "# safeswarm bench: {} as whole runs\n\n\
              Machine: {}  \nCommand: `{}`  \n\
              Scenario: {} ({} ticks of {} s, {} followers), lockstep (plant and agents as \
-             processes) against `--in-process`, alternated.\n\n\
-             | repetition | in-process s | lockstep s | lockstep / in-process | lockstep set-up s | lockstep tick loop s | µs a tick (round trip p50) | agent step p50 µs | lockstep trajectory.csv |\n\
-             | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
+             processes) against `--in-process`, and lockstep with the trivial law, \
+             alternated.\n\n\
+             | repetition | in-process s | lockstep s | lockstep / in-process | lockstep set-up s | lockstep tick loop s | µs a tick (round trip p50) | agent step p50 µs | trivial law: µs a tick (round trip p50) | lockstep trajectory.csv |\n\
+             | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n",
             self.scenario,
             self.machine.one_line(),
             self.command,
@@ -282,23 +331,28 @@ impl WholeReport {
             self.dt,
             self.agents
         );
-        for pair in self.runs.chunks(2) {
-            if let [ip, ls] = pair {
-                let (setup, tick_loop, per_tick, step) = match ls.lockstep {
+        let tick = |l: Option<LockstepSplit>| match l {
+            Some(x) => format!("{:.1} ({:.1})", x.per_tick_us, x.round_trip_p50_us),
+            None => "–".into(),
+        };
+        for rep in self.runs.chunks(Arm::ALL.len()) {
+            if let [ip, ls, tr] = rep {
+                let (setup, tick_loop, step) = match ls.lockstep {
                     Some(x) => (
                         format!("{:.2}", x.setup_s),
                         format!("{:.2}", x.tick_loop_s),
-                        format!("{:.1} ({:.1})", x.per_tick_us, x.round_trip_p50_us),
                         format!("{:.2}", x.agent_step_p50_us),
                     ),
-                    None => ("–".into(), "–".into(), "–".into(), "–".into()),
+                    None => ("–".into(), "–".into(), "–".into()),
                 };
                 md += &format!(
-                    "| {} | {:.2} | {:.2} | {:.2} | {setup} | {tick_loop} | {per_tick} | {step} | {} |\n",
+                    "| {} | {:.2} | {:.2} | {:.2} | {setup} | {tick_loop} | {} | {step} | {} | {} |\n",
                     ip.repetition,
                     ip.wall_s,
                     ls.wall_s,
                     ls.wall_s / ip.wall_s,
+                    tick(ls.lockstep),
+                    tick(tr.lockstep),
                     match ls.identical_to_in_process {
                         Some(true) => "identical",
                         _ => "**differs**",
@@ -307,21 +361,31 @@ impl WholeReport {
             }
         }
         md += &format!(
-            "| median | {:.2} | {:.2} | {:.2} (of the medians) | | | | | {} |\n",
+            "| median | {:.2} | {:.2} | {:.2} (of the medians) | | | {:.1} | | {:.1} | {} |\n",
             self.median_in_process_s,
             self.median_lockstep_s,
             self.ratio,
+            self.median_tick_us,
+            self.median_trivial_tick_us,
             if self.identical {
                 "all identical"
             } else {
                 "**not all identical**"
             }
         );
-        md += "\nAgent step: an agent's turn without its waiting and sending (its inputs \
-               taken in and the controller; the median of the agents' p50s). With more \
-               agents than cores, each core steps about agents / cores of them a tick: \
-               that much of the round trip is compute, the rest is the transport and the \
-               switches between processes.\n";
+        md += &format!(
+            "\nAgent step: an agent's turn without its waiting and sending (its inputs \
+             taken in and the controller; the median of the agents' p50s). With more \
+             agents than cores, each core steps about agents / cores of them a tick: \
+             that much of the round trip is compute, the rest is the transport and the \
+             switches between processes.\n\n\
+             Trivial law: the same lockstep run with the bench's trivial law \
+             (`control::trivial`) in place of the controller, i.e. the runtime's own \
+             cost on this scenario's graph, plant and recording. Of the lockstep tick's \
+             {:.1} µs (median), the controller accounts for {:.1} µs and the runtime for \
+             {:.1} µs.\n",
+            self.median_tick_us, self.controller_tick_us, self.median_trivial_tick_us
+        );
         md
     }
 }

@@ -44,7 +44,8 @@ pub(crate) struct BenchArgs {
     )]
     transports: Vec<String>,
     /// Measurements per point; the one with the median round-trip p50 is
-    /// reported (default 1; with --scenario: pairs of runs, default 3);
+    /// reported (default 1; with --scenario: repetitions of the three
+    /// runs, default 3);
     /// 1..=99.
     #[arg(long, value_parser = help::repeat)]
     repeat: Option<usize>,
@@ -59,10 +60,12 @@ pub(crate) struct BenchArgs {
     /// No progress lines.
     #[arg(long, short)]
     quiet: bool,
-    /// Instead of the transport sweep: run this scenario `--in-process`
-    /// and in lockstep, alternated --repeat times (default 3), and report
-    /// wall times, the ratio of their medians and whether the
-    /// trajectories are identical (whole.json, whole.md).
+    /// Instead of the transport sweep: run this scenario `--in-process`,
+    /// in lockstep, and in lockstep with the bench's trivial law in place
+    /// of the controller, alternated --repeat times (default 3), and
+    /// report wall times, the ratio of the lockstep and in-process
+    /// medians, how much of a lockstep tick is the controller, and
+    /// whether the trajectories are identical (whole.json, whole.md).
     #[arg(long, conflicts_with_all = ["agents", "ticks", "modes", "transports", "realtime_ticks", "pin"])]
     scenario: Option<PathBuf>,
     /// With --scenario: override the scenario's duration (`30`, `30s`, `500ms`).
@@ -135,7 +138,8 @@ fn bench_extras(a: &BenchArgs) -> Result<bench::BenchExtras> {
     Ok(extras)
 }
 
-/// `bench --scenario`: whole runs, in-process against lockstep.
+/// `bench --scenario`: whole runs, in-process against lockstep (and
+/// lockstep with the trivial law).
 fn bench_whole(
     path: &std::path::Path,
     duration: Option<f64>,

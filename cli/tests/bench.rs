@@ -167,9 +167,10 @@ fn tiny_bench_writes_a_valid_report_and_cleans_up() {
     assert!(Path::new("/dev/shm").exists());
 }
 
-/// `bench --scenario`: two short whole runs of the paper scenario (one in
-/// process, one in lockstep), compared; the runs' directories are removed,
-/// nothing of the lockstep run is left in shared memory.
+/// `bench --scenario`: three short whole runs of the paper scenario (in
+/// process, lockstep, lockstep with the trivial law), compared; the runs'
+/// directories are removed, nothing of the lockstep runs is left in
+/// shared memory.
 #[test]
 fn whole_run_comparison_of_a_short_paper_run() {
     let out = tempfile::tempdir().expect("temp dir");
@@ -193,9 +194,13 @@ fn whole_run_comparison_of_a_short_paper_run() {
     assert_eq!(doc["ticks"], 500);
     assert_eq!(doc["identical"], true, "{doc:#}");
     let runs = doc["runs"].as_array().expect("runs");
-    assert_eq!(runs.len(), 2, "{doc:#}");
+    assert_eq!(runs.len(), 3, "{doc:#}");
     let modes: Vec<&str> = runs.iter().filter_map(|r| r["mode"].as_str()).collect();
-    assert_eq!(modes, ["in-process", "lockstep"]);
+    assert_eq!(modes, ["in-process", "lockstep", "lockstep-trivial"]);
+    // Only the lockstep run with the scenario's controller is compared
+    // with the in-process trajectory.
+    assert!(runs[0]["identical_to_in_process"].is_null(), "{doc:#}");
+    assert!(runs[2]["identical_to_in_process"].is_null(), "{doc:#}");
     for r in runs {
         assert!(r["wall_s"].as_f64().is_some_and(|w| w > 0.0), "{r}");
     }
@@ -224,6 +229,31 @@ fn whole_run_comparison_of_a_short_paper_run() {
         f("agent_step_p50_us") > 0.0 && f("agent_step_p50_us") < f("per_tick_us"),
         "{split}"
     );
+    // The trivial-law run is split like the lockstep one; the
+    // controller's share is the difference of the two ticks (one
+    // repetition: the medians are the runs' own figures).
+    let tick = |r: &Value| r["lockstep"]["per_tick_us"].as_f64().unwrap_or(f64::NAN);
+    let (ls_tick, tr_tick) = (tick(&runs[1]), tick(&runs[2]));
+    assert!(tr_tick > 0.0, "{doc:#}");
+    assert!(
+        runs[2]["lockstep"]["round_trip_p50_us"]
+            .as_f64()
+            .is_some_and(|x| x > 0.0),
+        "{doc:#}"
+    );
+    assert_eq!(doc["median_tick_us"].as_f64(), Some(ls_tick), "{doc:#}");
+    assert_eq!(
+        doc["median_trivial_tick_us"].as_f64(),
+        Some(tr_tick),
+        "{doc:#}"
+    );
+    let controller = doc["controller_tick_us"]
+        .as_f64()
+        .expect("controller_tick_us");
+    assert!(
+        (controller - (ls_tick - tr_tick)).abs() < 1e-9 * ls_tick,
+        "{doc:#}"
+    );
     let ratio = doc["ratio"].as_f64().expect("ratio");
     let expect =
         runs[1]["wall_s"].as_f64().unwrap_or(0.0) / runs[0]["wall_s"].as_f64().unwrap_or(1.0);
@@ -233,6 +263,7 @@ fn whole_run_comparison_of_a_short_paper_run() {
     );
     let md = std::fs::read_to_string(out.path().join("whole.md")).expect("whole.md");
     assert!(md.contains("| 1 |") && md.contains("identical"), "{md}");
+    assert!(md.contains("the controller accounts for"), "{md}");
     assert!(!out.path().join("runs").exists(), "run directories kept");
     let left = shm_files_of(pid);
     assert!(left.is_empty(), "files of the run left behind: {left:?}");
