@@ -127,8 +127,8 @@ enum Arm {
 }
 
 impl Arm {
-    /// Every arm, in the order of a repetition's runs in the report (the
-    /// declaration order: `arm as usize` indexes it).
+    /// Every arm, in the order of a repetition's runs in the report: the
+    /// declaration order, so `arm as usize` indexes it (checked below).
     const ALL: [Arm; 3] = [Arm::InProcess, Arm::Lockstep, Arm::Trivial];
 
     /// `WholeRun::mode`.
@@ -140,6 +140,15 @@ impl Arm {
         }
     }
 }
+
+// `Arm::ALL` lists the arms in declaration order (`arm as usize` indexes it).
+const _: () = {
+    let mut i = 0;
+    while i < Arm::ALL.len() {
+        assert!(Arm::ALL[i] as usize == i);
+        i += 1;
+    }
+};
 
 /// One run: its wall time (s) and, in lockstep, its split.
 fn one_run(
@@ -274,20 +283,15 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
         std::fs::remove_dir_all(&runs_dir)
             .with_context(|| format!("removing {}", runs_dir.display()))?;
     }
-    let walls = |mode: &str| -> Vec<f64> {
-        runs.iter()
-            .filter(|x| x.mode == mode)
-            .map(|x| x.wall_s)
-            .collect()
-    };
+    let of = |arm: Arm| runs.iter().filter(move |x| x.mode == arm.mode());
+    let walls = |arm: Arm| -> Vec<f64> { of(arm).map(|x| x.wall_s).collect() };
     let per_tick = |arm: Arm| -> Vec<f64> {
-        runs.iter()
-            .filter(|x| x.mode == arm.mode())
+        of(arm)
             .filter_map(|x| x.lockstep.map(|l| l.per_tick_us))
             .collect()
     };
-    let median_in_process_s = median(&walls(Arm::InProcess.mode()));
-    let median_lockstep_s = median(&walls(Arm::Lockstep.mode()));
+    let median_in_process_s = median(&walls(Arm::InProcess));
+    let median_lockstep_s = median(&walls(Arm::Lockstep));
     let median_tick_us = median(&per_tick(Arm::Lockstep));
     let median_trivial_tick_us = median(&per_tick(Arm::Trivial));
     let identical = runs
@@ -303,7 +307,7 @@ pub fn run(opts: &WholeOptions, stop: &Arc<AtomicBool>) -> Result<WholeReport> {
         ratio: median_lockstep_s / median_in_process_s,
         median_in_process_s,
         median_lockstep_s,
-        median_trivial_s: median(&walls(Arm::Trivial.mode())),
+        median_trivial_s: median(&walls(Arm::Trivial)),
         median_tick_us,
         median_trivial_tick_us,
         controller_tick_us: median_tick_us - median_trivial_tick_us,
